@@ -53,6 +53,8 @@ def add_pad_grid(
     solref: Sequence[float] = (0.004, 1.0),
     priority: int = 1,
     group: int = 3,
+    contype: int = 1,
+    conaffinity: int = 1,
 ) -> list[mujoco.MjsGeom]:
     """Tile a pad face (x across, z along the finger, y = normal) with massless collision boxes.
 
@@ -76,6 +78,8 @@ def add_pad_grid(
                 solref=list(solref),
                 priority=priority,
                 group=group,
+                contype=contype,
+                conaffinity=conaffinity,
                 rgba=[0.3, 0.3, 0.3, 1.0],
             )
         )
@@ -130,7 +134,7 @@ class TouchGridReader:
             if sid < 0:
                 raise KeyError(f"model has no sensor named {sensor_name!r}")
             adr, dim = int(model.sensor_adr[sid]), int(model.sensor_dim[sid])
-            side = int(round(np.sqrt(dim / 3)))
+            side = round(np.sqrt(dim / 3))
             if 3 * side * side != dim:
                 raise ValueError(f"sensor {sensor_name!r} is not a square 3-channel touch_grid")
             if self.shape not in (None, (side, side)):

@@ -1,0 +1,29 @@
+"""The main job at its smallest default: a short insertion rollout and the observation figure.
+
+``python -m m3l.demo`` writes ``figures/observations.pdf`` (paper Fig. 2) and prints what the
+rollout saw, so a fresh install is checked end to end: physics, tactile pads, EGL rendering.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--out", type=Path, default=Path("figures"))
+    parser.add_argument("--pad-resolution", type=int, default=32)
+    args = parser.parse_args(argv)
+
+    from m3l.figures.insertion import observations
+
+    path = observations(args.out, args.pad_resolution)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

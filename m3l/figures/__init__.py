@@ -1,0 +1,1 @@
+"""Figure code: plot functions that take tidy result frames and return matplotlib Figures."""

@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# One-command set-up: system libraries for headless MuJoCo rendering, the Python package, and
+# (unless --install-only) the main job at its smallest default.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+need_apt=()
+for lib in libEGL.so.1 libGL.so.1; do
+  ldconfig -p | grep -q "$lib" || need_apt+=(libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri)
+done
+command -v pdftoppm >/dev/null || need_apt+=(poppler-utils)
+if [ ${#need_apt[@]} -gt 0 ]; then
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq && $SUDO apt-get install -y -qq "${need_apt[@]}" >/dev/null
+fi
+
+PYTHON=${PYTHON:-python3}
+# torch==2.13.0 is pinned in pyproject; on this kind of machine pip takes the local CPU wheel.
+"$PYTHON" -m pip install -q -e ".[dev]"
+
+if [ "${1:-}" != "--install-only" ]; then
+  export MUJOCO_GL=${MUJOCO_GL:-egl}
+  "$PYTHON" -m m3l.demo
+fi
