@@ -1,0 +1,228 @@
+"""The paper's result figures (Figs. 5-7) drawn from tidy frames made by ``m3l.aggregate``.
+
+Each function takes a frame and returns a ``matplotlib.figure.Figure`` built without pyplot, so
+nothing leaks between figures in long scripts and no display is needed. Every figure draws
+whatever tasks and methods the frame has, in the paper's order and with one colour per method
+shared by all figures; a smoke run with one task and two methods still renders.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import seaborn as sns
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+
+from m3l.aggregate import METHODS, TASKS
+
+METHOD_ORDER: tuple[str, ...] = METHODS
+METHOD_LABELS: dict[str, str] = {
+    "m3l": "M3L",
+    "m3l_vision_policy": "M3L (vision policy)",
+    "sequential": "Sequential",
+    "vision_only": "Vision only",
+    "end_to_end": "End-to-end",
+}
+METHOD_PALETTE: dict[str, tuple[float, float, float]] = dict(
+    zip(METHOD_ORDER, sns.color_palette("colorblind", len(METHOD_ORDER))))
+TASK_LABELS: dict[str, str] = {
+    "insertion": "Tactile Insertion",
+    "door": "Door Opening",
+    "hand": "In-hand Rotation",
+}
+METRIC_LABELS: dict[str, str] = {
+    "success": "Success rate",
+    "return": "Return",
+    "length": "Episode length",
+    "success_rate": "Success rate",
+    "ep_return_mean": "Episode return",
+}
+UNKNOWN_COLOUR = (0.5, 0.5, 0.5)
+MAIN_FRAME_STACK = 4
+STYLE = "whitegrid"
+
+
+def method_label(method: str) -> str:
+    return METHOD_LABELS.get(method, method)
+
+
+def method_colour(method: str) -> tuple[float, float, float]:
+    return METHOD_PALETTE.get(method, UNKNOWN_COLOUR)
+
+
+def _ordered(present: Sequence[str], order: Sequence[str]) -> list[str]:
+    present = set(present)
+    return [x for x in order if x in present] + sorted(present - set(order))
+
+
+def _require(df: pd.DataFrame, columns: Sequence[str], what: str) -> None:
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise ValueError(f"{what}: missing column(s) {', '.join(map(repr, missing))}")
+
+
+def _main_setting(df: pd.DataFrame) -> pd.DataFrame:
+    """Figs. 5 and 6 use 4 stacked frames; drop other values if a sweep was mixed in."""
+    if "frame_stack" in df and df["frame_stack"].nunique() > 1:
+        return df[df["frame_stack"] == MAIN_FRAME_STACK]
+    return df
+
+
+def _task_axes(fig: Figure, tasks: Sequence[str], sharey: bool):
+    axes = fig.subplots(1, len(tasks), squeeze=False, sharey=sharey)[0]
+    for ax, task in zip(axes, tasks):
+        ax.set_title(TASK_LABELS.get(task, task))
+    return axes
+
+
+def _empty(fig: Figure, message: str) -> Figure:
+    ax = fig.subplots()
+    ax.text(0.5, 0.5, message, ha="center", va="center", transform=ax.transAxes)
+    ax.set_axis_off()
+    return fig
+
+
+def _method_legend(fig: Figure, methods: Sequence[str], lines: bool = False) -> None:
+    def handle(m):
+        if lines:
+            return Line2D([], [], color=method_colour(m), label=method_label(m), linewidth=2)
+        return Patch(color=method_colour(m), label=method_label(m))
+    handles = [handle(m) for m in methods]
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 1.0),
+               ncol=len(handles), frameon=False)
+
+
+def plot_generalization(summary: pd.DataFrame, *, condition: str = "test",
+                        metric: str = "success") -> Figure:
+    """Fig. 5: one panel per task, one bar per method, mean +- s.e. over seeds.
+
+    Reads ``summarize`` output: task, method, condition, ``<metric>_mean``, ``<metric>_se``.
+    """
+    mean_col, se_col = f"{metric}_mean", f"{metric}_se"
+    _require(summary, ("task", "method", "condition", mean_col, se_col), "plot_generalization")
+    data = _main_setting(summary[summary["condition"] == condition])
+    if data.duplicated(["task", "method"]).any():
+        raise ValueError("plot_generalization: several rows per task x method; "
+                         "filter the frame to one experiment first")
+    with sns.axes_style(STYLE):
+        fig = Figure(figsize=(3.4 * max(1, data["task"].nunique()), 3.4), layout="constrained")
+        if data.empty:
+            return _empty(fig, f"no {condition}-condition results")
+        tasks = _ordered(data["task"].unique(), TASKS)
+        for ax, task in zip(_task_axes(fig, tasks, sharey=True), tasks):
+            _bars(ax, data[data["task"] == task], mean_col, se_col)
+        axes = fig.axes
+        axes[0].set_ylabel(f"{METRIC_LABELS.get(metric, metric)} ({condition})")
+        if metric == "success":
+            axes[0].set_ylim(0, 1.05)
+        _method_legend(fig, _ordered(data["method"].unique(), METHOD_ORDER))
+    return fig
+
+
+def _bars(ax, sub: pd.DataFrame, mean_col: str, se_col: str) -> None:
+    methods = _ordered(sub["method"].unique(), METHOD_ORDER)
+    sub = sub.set_index("method").loc[methods].reset_index()
+    sns.barplot(data=sub, x="method", y=mean_col, hue="method", order=methods,
+                hue_order=methods, palette={m: method_colour(m) for m in methods},
+                errorbar=None, legend=False, saturation=1.0, ax=ax)
+    se = sub[se_col].to_numpy(float)
+    has_se = np.isfinite(se)  # a single seed has no s.e.: no error bar rather than a zero one
+    ax.errorbar(np.arange(len(methods))[has_se], sub[mean_col].to_numpy(float)[has_se],
+                yerr=se[has_se], fmt="none", ecolor="black", capsize=3, linewidth=1)
+    ax.set_xticks(np.arange(len(methods)), [method_label(m) for m in methods], rotation=35,
+                  ha="right")
+    ax.set_xlabel("")
+    ax.set_ylabel("")
+
+
+def _curve_columns(curves: pd.DataFrame, what: str, extra: Sequence[str] = ()) -> None:
+    _require(curves, ("task", "method", "metric", "env_steps", "mean", "se", *extra), what)
+
+
+def _draw_curves(ax, data: pd.DataFrame, hue: str, order: Sequence, colours: dict,
+                 labels: dict) -> None:
+    """Mean lines with +- s.e. bands, one per value of ``hue``."""
+    data = data.assign(_hue=data[hue].map(labels))
+    sns.lineplot(data=data, x="env_steps", y="mean", hue="_hue",
+                 hue_order=[labels[k] for k in order],
+                 palette={labels[k]: colours[k] for k in order}, errorbar=None, legend=False,
+                 ax=ax)
+    for key, curve in data.groupby(hue, sort=False):
+        se = curve["se"].fillna(0).to_numpy(float)
+        mean = curve["mean"].to_numpy(float)
+        ax.fill_between(curve["env_steps"].to_numpy(float), mean - se, mean + se,
+                        color=colours[key], alpha=0.2, linewidth=0)
+    ax.set_xlabel("Environment steps")
+    ax.set_ylabel("")
+
+
+def plot_baselines(curves: pd.DataFrame, *, metric: str = "success_rate") -> Figure:
+    """Fig. 6: training curves per task, one line per method, mean +- s.e. bands over seeds.
+
+    Reads ``learning_curves`` output: task, method, metric, env_steps, mean, se.
+    """
+    _curve_columns(curves, "plot_baselines")
+    data = _main_setting(curves[curves["metric"] == metric])
+    with sns.axes_style(STYLE):
+        fig = Figure(figsize=(3.6 * max(1, data["task"].nunique()), 3.2), layout="constrained")
+        if data.empty:
+            return _empty(fig, f"no {metric} curves")
+        tasks = _ordered(data["task"].unique(), TASKS)
+        for ax, task in zip(_task_axes(fig, tasks, sharey=metric == "success_rate"), tasks):
+            sub = data[data["task"] == task]
+            methods = _ordered(sub["method"].unique(), METHOD_ORDER)
+            _draw_curves(ax, sub, "method", methods, {m: method_colour(m) for m in methods},
+                         {m: method_label(m) for m in methods})
+        fig.axes[0].set_ylabel(METRIC_LABELS.get(metric, metric))
+        _method_legend(fig, _ordered(data["method"].unique(), METHOD_ORDER), lines=True)
+    return fig
+
+
+def plot_frame_stack(curves: pd.DataFrame, *, task: str = "insertion", method: str = "m3l",
+                     metric: str = "success_rate") -> Figure:
+    """Fig. 7: M3L's training curve on insertion for each number of stacked frames k.
+
+    Reads ``learning_curves`` output with a ``frame_stack`` column.
+    """
+    _curve_columns(curves, "plot_frame_stack", extra=("frame_stack",))
+    data = curves[(curves["metric"] == metric) & (curves["task"] == task)
+                  & (curves["method"] == method)].dropna(subset=["frame_stack"])
+    with sns.axes_style(STYLE):
+        fig = Figure(figsize=(4.0, 3.2), layout="constrained")
+        if data.empty:
+            return _empty(fig, f"no frame-stack curves for {method} on {task}")
+        ks = sorted(int(k) for k in data["frame_stack"].unique())
+        data = data.assign(frame_stack=data["frame_stack"].astype(int))
+        colours = dict(zip(ks, sns.color_palette("viridis", len(ks))))
+        labels = {k: f"{k} frame{'s' if k != 1 else ''}" for k in ks}
+        ax = fig.subplots()
+        _draw_curves(ax, data, "frame_stack", ks, colours, labels)
+        ax.set_title(f"{method_label(method)}, {TASK_LABELS.get(task, task)}")
+        ax.set_ylabel(METRIC_LABELS.get(metric, metric))
+        ax.legend(handles=[Line2D([], [], color=colours[k], label=labels[k], linewidth=2)
+                           for k in ks],
+                  title="Frame stack", frameon=False)
+    return fig
+
+
+def save_pdf(fig: Figure, path: str | os.PathLike) -> Path:
+    """Save as PDF atomically and without a creation date, so reruns give identical bytes
+    and an interrupted write never leaves a truncated figure behind."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fig.savefig(fh, format="pdf", bbox_inches="tight", metadata={"CreationDate": None})
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

@@ -1,0 +1,116 @@
+"""The result figures render to valid PDFs from full, partial and empty frames."""
+
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib.colors import to_rgb
+from matplotlib.patches import Rectangle
+
+from m3l.figures import results as fr
+
+TASKS = ("insertion", "door", "hand")
+METHODS = fr.METHOD_ORDER
+
+
+def summary(tasks=TASKS, methods=METHODS):
+    rows = [{"task": t, "method": m, "condition": c, "n_seeds": 5,
+             "success_mean": 0.2 + 0.1 * i, "success_se": 0.05 if i else np.nan,
+             "return_mean": float(i), "return_se": 0.1}
+            for t in tasks for i, m in enumerate(methods) for c in ("train", "test")]
+    return pd.DataFrame(rows)
+
+
+def curves(tasks=TASKS, methods=METHODS, frame_stacks=(None,)):
+    steps = np.linspace(0, 3e6, 11)
+    rows = [dict(task=t, method=m, metric=metric, env_steps=s, mean=s / 3e6 * (i + 1) / 5,
+                 se=0.05, n_seeds=5, **({} if k is None else {"frame_stack": k}))
+            for t in tasks for i, m in enumerate(methods) for k in frame_stacks
+            for metric in ("success_rate", "ep_return_mean") for s in steps]
+    return pd.DataFrame(rows)
+
+
+def assert_pdf(fig, path):
+    out = fr.save_pdf(fig, path)
+    assert out == path and path.read_bytes()[:4] == b"%PDF"
+    assert [p.name for p in path.parent.iterdir()] == [path.name]  # no temp file left
+
+
+def bars(ax):
+    return [p for p in ax.patches if isinstance(p, Rectangle) and p.get_height() > 0]
+
+
+def test_generalization_figure(tmp_path):
+    fig = fr.plot_generalization(summary())
+    assert len(fig.axes) == 3
+    assert [ax.get_title() for ax in fig.axes] == [
+        "Tactile Insertion", "Door Opening", "In-hand Rotation"]
+    labels = [t.get_text() for t in fig.axes[0].get_xticklabels()]
+    assert labels == ["M3L", "M3L (vision policy)", "Sequential", "Vision only", "End-to-end"]
+    heights = [b.get_height() for b in bars(fig.axes[0])]
+    assert heights == pytest.approx([0.2, 0.3, 0.4, 0.5, 0.6])
+    assert_pdf(fig, tmp_path / "fig5" / "generalization.pdf")
+
+
+def test_generalization_with_missing_tasks_and_methods(tmp_path):
+    fig = fr.plot_generalization(summary(tasks=("door",), methods=("vision_only", "m3l")))
+    assert len(fig.axes) == 1
+    labels = [t.get_text() for t in fig.axes[0].get_xticklabels()]
+    assert labels == ["M3L", "Vision only"]  # paper order, whatever order the frame had
+    assert_pdf(fig, tmp_path / "partial.pdf")
+
+
+def test_empty_frames_still_render(tmp_path):
+    assert_pdf(fr.plot_generalization(summary().iloc[0:0]), tmp_path / "a" / "g.pdf")
+    assert_pdf(fr.plot_baselines(curves().iloc[0:0]), tmp_path / "b" / "b.pdf")
+    assert_pdf(fr.plot_frame_stack(curves(frame_stacks=(4,)).iloc[0:0]),
+               tmp_path / "c" / "f.pdf")
+
+
+def test_one_colour_per_method_across_figures():
+    methods = ("m3l", "end_to_end")
+    gen = fr.plot_generalization(summary(methods=methods))
+    base = fr.plot_baselines(curves(methods=methods))
+    bar_colours = [to_rgb(b.get_facecolor()) for b in bars(gen.axes[0])]
+    line_colours = [to_rgb(line.get_color()) for line in base.axes[0].get_lines()]
+    expected = [fr.METHOD_PALETTE[m] for m in methods]
+    assert bar_colours == pytest.approx(expected)
+    assert line_colours == pytest.approx(expected)
+
+
+def test_baselines_figure(tmp_path):
+    fig = fr.plot_baselines(curves(tasks=("insertion", "hand")))
+    assert len(fig.axes) == 2
+    assert len(fig.axes[0].get_lines()) == len(METHODS)
+    assert len(fig.axes[0].collections) == len(METHODS)  # one s.e. band per method
+    assert_pdf(fig, tmp_path / "baselines.pdf")
+
+
+def test_baselines_use_four_frames_when_a_sweep_is_mixed_in():
+    fig = fr.plot_baselines(curves(methods=("m3l",), frame_stacks=(1, 4)))
+    line = fig.axes[0].get_lines()[0]
+    assert line.get_ydata()[-1] == pytest.approx(0.2)  # one line, not an average of k's
+
+
+def test_frame_stack_figure(tmp_path):
+    data = curves(tasks=("insertion",), methods=("m3l",), frame_stacks=(1, 2, 4))
+    fig = fr.plot_frame_stack(data)
+    ax = fig.axes[0]
+    assert len(ax.get_lines()) == 3
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == [
+        "1 frame", "2 frames", "4 frames"]
+    assert_pdf(fig, tmp_path / "frame_stack.pdf")
+
+
+def test_missing_columns_are_named():
+    with pytest.raises(ValueError, match="'success_se'"):
+        fr.plot_generalization(summary().drop(columns=["success_se"]))
+    with pytest.raises(ValueError, match="'frame_stack'"):
+        fr.plot_frame_stack(curves())
+    with pytest.raises(ValueError, match="'env_steps'"):
+        fr.plot_baselines(curves().drop(columns=["env_steps"]))
+
+
+def test_pdf_bytes_are_reproducible(tmp_path):
+    fr.save_pdf(fr.plot_generalization(summary()), tmp_path / "a.pdf")
+    fr.save_pdf(fr.plot_generalization(summary()), tmp_path / "b.pdf")
+    assert (tmp_path / "a.pdf").read_bytes() == (tmp_path / "b.pdf").read_bytes()
