@@ -3,9 +3,16 @@
 ``gymnasium.make("m3l/Insertion-v0", state_type="vision_and_touch", condition="test")``
 """
 
-from gymnasium.envs.registration import register
+import os
 
-from m3l.envs.wrappers import frame_stack
+# Headless machines (CI, cluster nodes) have no display: MuJoCo must render through EGL there.
+# MuJoCo reads this when it first creates a GL context, so it must be set before that.
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl"
+
+from gymnasium.envs.registration import register  # noqa: E402
+
+from m3l.envs.wrappers import frame_stack  # noqa: E402
 
 register(id="m3l/Insertion-v0", entry_point="m3l.envs.insertion:InsertionEnv", max_episode_steps=300)
 register(id="m3l/Door-v0", entry_point="m3l.envs.door:DoorEnv", max_episode_steps=300)

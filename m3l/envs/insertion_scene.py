@@ -256,6 +256,9 @@ def _add_stage(spec: mujoco.MjSpec) -> None:
         dir=[0, 0.2, -0.8], castshadow=False, diffuse=[0.6, 0.6, 0.6],
     )
     spec.visual.global_.offwidth = spec.visual.global_.offheight = 1024  # high-res figures
+    # No multisampling: on llvmpipe 4x MSAA made a 64x64 frame 2.5x slower (11 -> 4.4 ms) for
+    # slightly softer edges. This changes the image statistics against the release.
+    spec.visual.quality.offsamples = 0
     spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     # The policy's camera: oblique, framing the gripper's start box and the holes' region.
