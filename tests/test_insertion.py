@@ -250,3 +250,10 @@ GOLDEN = {"ncon": 22, "tactile_sum": 8.058152, "peg_pos": [-0.07761038, -0.08141
 
 def test_every_peg_name_resolves():
     assert len(ALL_PEGS) == 24
+
+
+def test_oracle_at_the_default_32x32_pads():
+    env = InsertionEnv(state_type="touch", pad_resolution=32)
+    for seed, peg in enumerate(["trapezoidal/round22", "rectangle/square30", "v_shape/round17"]):
+        success, info = run_oracle(env, peg, seed)
+        assert success, f"{peg} at 32x32 pads: {info['peg_pos'] - info['target_pos']}"
