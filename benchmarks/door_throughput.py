@@ -1,0 +1,232 @@
+"""Env steps/s and reset time of m3l/Door-v0 beside robosuite's stock Door, in one process.
+
+    MUJOCO_GL=egl python benchmarks/door_throughput.py [--steps 60] [--rounds 2]
+
+The stock env is robosuite 1.5.2's ``Door`` (Panda, Robotiq 85, OSC_POSE, 64x64 ``agentview``
+camera observation through robosuite's own offscreen renderer: 4x multisampling, floor
+reflections, all proprio observables), started from the same arm pose and door pose as ours with
+the gripper closing, so both hold the handle. Ours renders one 64x64 frame without multisampling
+or reflections and computes no robosuite observables. "m3l vision, no pads" is ours with the stock
+fingers: the like-for-like reference for what the pads and touch sensors cost.
+
+The machine is shared, so the variants are interleaved step by step (every variant takes step t
+before any takes step t + 1) and the median step time is reported (steps/s from the mean step
+time in brackets). "CPU ms" is the median process CPU time per step (all threads, llvmpipe's
+included): it does not grow with other users' load the way wall time does. Actions are small
+random deltas; an episode that ends is reset untimed.
+Targets (issue 3): at least 1.5x the release's 9.9 steps/s vision+touch, and the pads and
+sensors at most 30% over the stock Door's step time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from collections.abc import Callable
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+import robosuite
+from robosuite.controllers import load_composite_controller_config
+
+from m3l.envs.door import DOOR_YAW, INITIAL_QPOS, TRAIN_DOOR_XY, DoorEnv
+
+RELEASE_STEPS_PER_S = 9.9  # authors' release (robosuite 1.4.1 fork), vision+touch, 2-core machine
+RELEASE_SPLIT_MS = {"physics": 26.0, "render": 64.0}
+STOCK = "stock robosuite Door, camera 64x64"
+
+Step = Callable[[np.ndarray], bool]  # returns True when the episode has ended
+
+
+class _Stock:
+    """robosuite's Door as a robosuite user would run it, holding the handle like ours."""
+
+    def __init__(self, camera: bool):
+        self.env = robosuite.make(
+            "Door",
+            robots="Panda",
+            gripper_types="Robotiq85Gripper",
+            controller_configs=load_composite_controller_config(robot="Panda"),
+            use_latch=True,
+            use_camera_obs=camera,
+            has_offscreen_renderer=camera,
+            has_renderer=False,
+            use_object_obs=False,
+            reward_shaping=True,
+            camera_names="agentview",
+            camera_heights=64,
+            camera_widths=64,
+            initialization_noise=None,
+            hard_reset=False,
+            ignore_done=True,
+            renderer="mujoco",
+        )
+        self.env.robots[0].init_qpos = np.array(INITIAL_QPOS)
+        sampler = self.env.placement_initializer
+        x, y = TRAIN_DOOR_XY
+        sampler.x_range, sampler.y_range, sampler.rotation = (x, x), (y, y), DOOR_YAW
+
+    def reset(self, seed: int) -> None:
+        self.env.reset()
+
+    def step(self, action: np.ndarray) -> bool:
+        self.env.step(np.append(action, 1.0))  # gripper: close
+        return False
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class _Ours:
+    def __init__(self, **kwargs):
+        self.env = DoorEnv(**kwargs)
+
+    def reset(self, seed: int) -> None:
+        self.env.reset(seed=seed)
+
+    def step(self, action: np.ndarray) -> bool:
+        _, _, terminated, truncated, _ = self.env.step(action)
+        return terminated or truncated
+
+    def close(self) -> None:
+        self.env.close()
+
+
+VARIANTS: dict[str, Callable[[], object]] = {
+    STOCK: lambda: _Stock(camera=True),
+    "stock robosuite Door, no camera": lambda: _Stock(camera=False),
+    "m3l vision+touch, 32x32 pads": lambda: _Ours(state_type="vision_and_touch"),
+    "m3l touch, 32x32 pads": lambda: _Ours(state_type="touch"),
+    "m3l vision+touch, 8x8 pads": lambda: _Ours(state_type="vision_and_touch", pad_resolution=8),
+    "m3l vision, no pads": lambda: _Ours(state_type="vision", tactile_pads=False),
+}
+
+
+def measure_steps(steps: int = 60, rounds: int = 2, seed: int = 0) -> dict[str, dict[str, float]]:
+    """Seconds per step of each variant (median and mean), interleaved step by step."""
+    actions = np.random.default_rng(seed).uniform(-0.3, 0.3, (steps, 6)).astype(np.float32)
+    envs = {name: make() for name, make in VARIANTS.items()}
+    times: dict[str, list[float]] = {name: [] for name in VARIANTS}
+    cpu: dict[str, list[float]] = {name: [] for name in VARIANTS}
+    try:
+        for env in envs.values():  # warm-up: GL contexts, grasp caches
+            env.reset(seed)
+            for a in actions[:3]:
+                env.step(a)
+        for r in range(rounds):
+            for env in envs.values():
+                env.reset(seed + r)
+            for a in actions:
+                for name, env in envs.items():
+                    start, start_cpu = time.perf_counter(), time.process_time()
+                    ended = env.step(a)
+                    times[name].append(time.perf_counter() - start)
+                    cpu[name].append(time.process_time() - start_cpu)
+                    if ended:
+                        env.reset(seed + r)
+    finally:
+        for env in envs.values():
+            env.close()
+    return {
+        name: {
+            "median_s": float(np.median(t)),
+            "mean_s": float(np.mean(t)),
+            "cpu_s": float(np.median(cpu[name])),
+        }
+        for name, t in times.items()
+    }
+
+
+def measure_resets(resets: int = 5) -> dict[str, float]:
+    """Seconds per reset: ours cold (grasp simulated), warm (grasp replayed), test; stock."""
+    out: dict[str, float] = {}
+    ours = DoorEnv(state_type="vision_and_touch")
+    test = DoorEnv(state_type="vision_and_touch", condition="test")
+    stock = _Stock(camera=True)
+    try:
+        ours.reset(seed=0), test.reset(seed=0), stock.reset(0)  # GL contexts
+        cold, warm, fresh, plain = [], [], [], []
+        for k in range(resets):
+            ours._grasp_cache = None
+            start = time.perf_counter()
+            ours.reset(seed=k)
+            cold.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            ours.reset(seed=k)
+            warm.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            test.reset(seed=k)
+            fresh.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            stock.reset(k)
+            plain.append(time.perf_counter() - start)
+        out = {
+            "m3l train, first reset (grasp simulated)": float(np.median(cold)),
+            "m3l train, later resets (grasp replayed)": float(np.median(warm)),
+            "m3l test condition (grasp simulated)": float(np.median(fresh)),
+            STOCK + " (gripper still open)": float(np.median(plain)),
+        }
+    finally:
+        for env in (ours, test, stock):
+            env.close()
+    return out
+
+
+def report(steps: dict[str, dict[str, float]], resets: dict[str, float]) -> str:
+    stock = steps[STOCK]["median_s"]
+    lines = [f"{'variant':36s} {'steps/s':>16s} {'ms/step':>8s} {'vs stock':>9s} {'CPU ms':>7s}"]
+    for name, r in steps.items():
+        rate, mean_rate = 1.0 / r["median_s"], 1.0 / r["mean_s"]
+        lines.append(
+            f"{name:36s} {rate:7.1f} [{mean_rate:6.1f}] {1e3 * r['median_s']:8.1f} "
+            f"{100.0 * (r['median_s'] / stock - 1.0):+8.1f}% {1e3 * r['cpu_s']:7.1f}"
+        )
+    vt = steps["m3l vision+touch, 32x32 pads"]["median_s"]
+    touch = steps["m3l touch, 32x32 pads"]["median_s"]
+    bare = steps["m3l vision, no pads"]["median_s"]
+    stock_physics = steps["stock robosuite Door, no camera"]["median_s"]
+    target = 1.5 * RELEASE_STEPS_PER_S
+    lines += [
+        "",
+        (
+            f"release: {RELEASE_STEPS_PER_S} steps/s vision+touch (physics {RELEASE_SPLIT_MS['physics']:.0f}"
+            f" ms, render+read-back {RELEASE_SPLIT_MS['render']:.0f} ms); target >= {target:.2f}: "
+            f"m3l {1 / vt:.1f} steps/s ({'met' if 1 / vt >= target else 'NOT met'})"
+        ),
+        (
+            f"m3l split: physics+control+touch {1e3 * touch:.1f} ms, render+read-back "
+            f"{1e3 * (vt - touch):.1f} ms; stock physics+control {1e3 * stock_physics:.1f} ms, "
+            f"stock render+observables {1e3 * (stock - stock_physics):.1f} ms"
+        ),
+        (
+            f"step time over stock (target <= 30%): {100 * (vt / stock - 1):+.1f}% "
+            f"({'met' if vt <= 1.3 * stock else 'NOT met'}); pads+sensors alone "
+            f"(vision+touch - vision no pads): {1e3 * (vt - bare):+.1f} ms = "
+            f"{100 * (vt - bare) / stock:+.1f}% of the stock step, {100 * (vt / bare - 1):+.1f}% "
+            f"over ours without pads"
+        ),
+        "",
+        "reset (median):",
+    ]
+    lines += [f"  {name:52s} {1e3 * s:8.1f} ms" for name, s in resets.items()]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=60, help="timed steps per round")
+    parser.add_argument("--rounds", type=int, default=2, help="round-robin repeats")
+    parser.add_argument("--resets", type=int, default=5, help="timed resets per variant")
+    args = parser.parse_args()
+    load = os.getloadavg()[0]
+    print(f"load average before: {load:.2f} on {os.cpu_count()} cores", flush=True)
+    steps = measure_steps(args.steps, args.rounds)
+    resets = measure_resets(args.resets)
+    print(report(steps, resets))
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,279 @@
+"""m3l/Door-v0: API contract, determinism, tactile signal, solvability, test condition, errors.
+
+Pads are 8 x 8 here (the sensors still give 32 x 32 maps) so the file runs in about a minute.
+"""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import m3l.envs  # noqa: F401  (registers the tasks)
+from m3l.envs.door import (
+    HOLD_DISTANCE,
+    MAX_EPISODE_STEPS,
+    PAD_RESOLUTIONS,
+    TEST_DOOR_X,
+    TEST_DOOR_Y,
+    TRAIN_DOOR_XY,
+    DoorEnv,
+)
+from m3l.envs.door_oracle import DoorOracle
+
+RES = 8
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = DoorEnv(state_type="vision_and_touch", pad_resolution=RES)
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def touch_env():
+    e = DoorEnv(state_type="touch", pad_resolution=RES)
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def test_env():
+    e = DoorEnv(state_type="touch", condition="test", pad_resolution=RES)
+    yield e
+    e.close()
+
+
+def door_xy(e: DoorEnv) -> np.ndarray:
+    sim = e.sim_env
+    body = e.model.body(sim.door.root_body).id
+    return e.model.body_pos[body, :2] - np.asarray(sim.table_offset[:2])
+
+
+def hinge_params(e: DoorEnv) -> dict[str, float]:
+    door = e.sim_env.door
+    hinge, latch = (e.model.joint(name).dofadr[0] for name in door.joints[:2])
+    return {
+        "hinge_damping": e.model.dof_damping[hinge],
+        "hinge_friction": e.model.dof_frictionloss[hinge],
+        "latch_damping": e.model.dof_damping[latch],
+        "latch_friction": e.model.dof_frictionloss[latch],
+    }
+
+
+def test_gymnasium_env_checker(env):
+    check_env(env, skip_render_check=True)
+
+
+def test_registered_with_time_limit():
+    e = gym.make("m3l/Door-v0", state_type="touch", pad_resolution=RES)
+    try:
+        assert e.spec.max_episode_steps == MAX_EPISODE_STEPS
+        assert e.action_space.shape == (6,)
+        assert set(e.observation_space.spaces) == {"tactile"}
+    finally:
+        e.close()
+
+
+def test_observation_contract(env):
+    obs, info = env.reset(seed=0)
+    assert obs["image"].shape == (64, 64, 3) and obs["image"].dtype == np.uint8
+    assert obs["tactile"].shape == (6, 32, 32) and obs["tactile"].dtype == np.float32
+    assert set(info) == {"is_success", "hinge_angle", "handle_angle", "handle_distance"}
+
+
+def test_pads_and_sensors_in_model(env):
+    taxels = [i for i in range(env.model.ngeom) if "_taxel_" in env.model.geom(i).name]
+    assert len(taxels) == 2 * RES * RES
+    assert set(env.model.geom_group[taxels]) == {3}  # hidden from the camera
+    assert env.sim_env.tactile_sensors == (
+        "gripper0_right_right_touch",
+        "gripper0_right_left_touch",
+    )
+    for name in env.sim_env.tactile_sensors:
+        assert env.model.sensor(name).dim[0] == 3 * 32 * 32
+    assert env.model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_NATIVECCD
+    assert not env.model.opt.enableflags & mujoco.mjtEnableBit.mjENBL_MULTICCD
+
+
+def test_handle_collision_mesh_is_the_handle_box(env):
+    """The handle's collision geom is rebuilt as a mesh in a welded body: same place, same shape."""
+    m, d = env.model, env.data
+    env.reset(seed=0)
+    mesh_geom, box_geom = m.geom("Door_handle"), m.geom("Door_handle_visual")
+    assert mesh_geom.type[0] == mujoco.mjtGeom.mjGEOM_MESH
+    adr, n = m.mesh_vertadr[mesh_geom.dataid[0]], m.mesh_vertnum[mesh_geom.dataid[0]]
+    verts = (
+        d.geom_xpos[mesh_geom.id]
+        + m.mesh_vert[adr : adr + n] @ d.geom_xmat[mesh_geom.id].reshape(3, 3).T
+    )
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+    corners = (
+        d.geom_xpos[box_geom.id]
+        + (signs * m.geom_size[box_geom.id]) @ d.geom_xmat[box_geom.id].reshape(3, 3).T
+    )
+    assert n == 8
+    assert max(np.linalg.norm(corners - v, axis=1).min() for v in verts) < 1e-6
+    assert m.body_mass[m.body("Door_latch").id] == pytest.approx(0.1)  # explicit latch inertia kept
+
+
+def test_starts_holding_the_handle_with_touch_on_both_fingers(env):
+    obs, info = env.reset(seed=0)
+    assert info["handle_distance"] < 0.5 * HOLD_DISTANCE
+    assert abs(info["hinge_angle"]) < 0.05
+    normal_right, normal_left = obs["tactile"][2], obs["tactile"][5]
+    assert normal_right.sum() > 0 and normal_left.sum() > 0
+    assert np.isfinite(obs["tactile"]).all()
+
+
+def test_image_is_upright(env):
+    """The floor fills the bottom of the agent-view frame, not the top (robosuite's raw frames are flipped)."""
+    env.reset(seed=0)
+    renderer = env._renderer
+    renderer.enable_segmentation_rendering()
+    try:
+        renderer.update_scene(env.data, camera=env.camera, scene_option=env._scene_option)
+        seg = renderer.render()
+    finally:
+        renderer.disable_segmentation_rendering()
+    floor = env.model.geom("floor").id
+    is_floor = (seg[..., 0] == floor) & (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM)
+    assert is_floor[-16:].mean() > is_floor[:16].mean()
+    np.testing.assert_array_equal(env._render_image(), env._observation()["image"])
+
+
+def test_touch_only_never_creates_a_gl_context(touch_env):
+    obs, _ = touch_env.reset(seed=0)
+    touch_env.step(np.zeros(6, np.float32))
+    assert set(obs) == {"tactile"}
+    assert touch_env._renderer is None
+    assert touch_env.sim_env.sim._render_context_offscreen is None  # robosuite's own
+
+
+def test_vision_only_keys():
+    e = DoorEnv(state_type="vision", tactile_pads=False)
+    try:
+        obs, _ = e.reset(seed=0)
+        assert set(obs) == {"image"} and e.reader is None
+    finally:
+        e.close()
+
+
+def test_deterministic_under_a_seed(test_env):
+    other = DoorEnv(state_type="touch", condition="test", pad_resolution=RES)
+    try:
+        actions = np.random.default_rng(0).uniform(-0.3, 0.3, (6, 6)).astype(np.float32)
+        rollouts = []
+        for e in (test_env, other, test_env):
+            obs, _ = e.reset(seed=7)
+            trace = [obs["tactile"], door_xy(e)]
+            for a in actions:
+                obs, reward, *_ = e.step(a)
+                trace += [obs["tactile"], reward]
+            rollouts.append(trace)
+        for a, b in zip(rollouts[0], rollouts[1]):
+            np.testing.assert_array_equal(a, b)
+        for a, b in zip(rollouts[0], rollouts[2]):
+            np.testing.assert_array_equal(a, b)
+        test_env.reset(seed=8)
+        assert not np.allclose(door_xy(test_env), rollouts[0][1])
+    finally:
+        other.close()
+
+
+def test_reward_termination_and_truncation(touch_env):
+    _, info = touch_env.reset(seed=0)
+    _, reward, terminated, truncated, _ = touch_env.step(np.zeros(6, np.float32))
+    assert 0.0 <= reward <= 0.75 and not terminated and not truncated
+
+    # The release treated the time limit as a termination; here it is a truncation.
+    touch_env._steps = MAX_EPISODE_STEPS - 1
+    _, _, terminated, truncated, _ = touch_env.step(np.zeros(6, np.float32))
+    assert truncated and not terminated
+
+    # Pulling straight back tears the gripper off the handle: the episode ends, unpaid.
+    touch_env.reset(seed=0)
+    back = np.array([-1, 0, 1, 0, 0, 0], np.float32)
+    for _ in range(40):
+        _, reward, terminated, truncated, info = touch_env.step(back)
+        if terminated:
+            break
+    assert terminated and not info["is_success"]
+    assert info["handle_distance"] > HOLD_DISTANCE and reward == 0.0
+
+
+def test_scripted_policy_opens_the_door(touch_env):
+    """Turn the handle, then pull: at least 80% of (noisy) train episodes succeed."""
+    oracle, successes, episodes = DoorOracle(), 0, 5
+    for episode in range(episodes):
+        _, info = touch_env.reset(seed=episode)
+        oracle.reset(touch_env)
+        rng = np.random.default_rng(episode)
+        for _ in range(MAX_EPISODE_STEPS):
+            action = np.clip(oracle.act(touch_env) + 0.1 * rng.standard_normal(6), -1, 1)
+            _, reward, terminated, truncated, info = touch_env.step(action.astype(np.float32))
+            if terminated or truncated:
+                break
+        if info["is_success"]:
+            assert reward == 300.0 and terminated and info["hinge_angle"] > 0.3
+            successes += 1
+    assert successes >= 0.8 * episodes
+
+
+def test_train_condition_is_fixed(touch_env):
+    for seed in (0, 1):
+        touch_env.reset(seed=seed)
+        np.testing.assert_allclose(door_xy(touch_env), TRAIN_DOOR_XY, atol=1e-12)
+    assert hinge_params(touch_env) == pytest.approx(
+        {"hinge_damping": 1.0, "hinge_friction": 1.0, "latch_damping": 0.0, "latch_friction": 0.1}
+    )
+
+
+def test_test_condition_moves_the_door_and_stiffens_both_hinges(test_env):
+    positions = []
+    for seed in range(4):
+        test_env.reset(seed=seed)
+        x, y = door_xy(test_env)
+        assert TEST_DOOR_X[0] <= x <= TEST_DOOR_X[1] and TEST_DOOR_Y[0] <= y <= TEST_DOOR_Y[1]
+        positions.append((x, y))
+        # 10x, recomputed from the train values on every reset (no compounding); 10 x 0 stays 0.
+        assert hinge_params(test_env) == pytest.approx(
+            {
+                "hinge_damping": 10.0,
+                "hinge_friction": 10.0,
+                "latch_damping": 0.0,
+                "latch_friction": 1.0,
+            }
+        )
+    assert len(set(positions)) == 4
+    assert not np.allclose(positions, TRAIN_DOOR_XY)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"state_type": "rgb"}, "state_type"),
+        ({"condition": "validation"}, "condition"),
+        ({"pad_resolution": 7}, "pad_resolution"),
+    ],
+)
+def test_bad_inputs_name_the_allowed_values(kwargs, name):
+    with pytest.raises(ValueError, match=name) as err:
+        DoorEnv(**kwargs)
+    allowed = {
+        "state_type": ["vision", "touch", "vision_and_touch"],
+        "condition": ["train", "test"],
+        "pad_resolution": list(PAD_RESOLUTIONS),
+    }[name]
+    assert str(allowed) in str(err.value)
+
+
+def test_bad_action_shape(touch_env):
+    touch_env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(6,\)"):
+        touch_env.step(np.zeros(7, np.float32))
