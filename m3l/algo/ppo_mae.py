@@ -1,0 +1,186 @@
+"""PPO whose every minibatch also trains the MAE (REFERENCE 2.2).
+
+``update="joint"`` (release default, paper eq. 1): L = L_rep + L_PPO on the same minibatch, one
+backward, global-norm clipping over all parameters, one Adam step. The CNNs run once per minibatch
+and feed both losses; the release ran them twice on identical inputs, which gives the same
+gradient at twice the CNN cost.
+
+``update="separate"`` (the hand variant, paper n = 16): n MAE steps with their own Adam (no
+clipping) on consecutive chunks of the minibatch, then one PPO step with the policy optimizer.
+
+``micro_batch`` splits a minibatch into chunks whose gradients accumulate before the one step.
+Every loss term is a mean over samples with the same element count per sample, so weighting each
+chunk by its share of the minibatch reproduces the full-batch gradient; only activation memory
+shrinks. Advantages are normalised over the whole minibatch first, as sb3 does.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from typing import Any
+
+import numpy as np
+import torch as th
+import torch.nn.functional as F
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.utils import explained_variance
+
+from m3l.models.policy import M3LPolicy
+
+
+class PPOMAE(PPO):
+    """sb3 PPO with the MAE loss folded into ``train()``; rollouts are sb3's unchanged.
+
+    ``mae_seed`` seeds the generator that draws the masks, kept apart from torch's global RNG
+    (which samples actions) so that either can be checkpointed and restored on its own.
+    """
+
+    policy: M3LPolicy
+
+    def __init__(
+        self,
+        policy: type[M3LPolicy] | str,
+        env: Any,
+        *,
+        reconstruction: bool = True,
+        update: str = "joint",
+        rep_steps: int = 16,
+        micro_batch: int | None = None,
+        attention: str = "joint",
+        mae_seed: int = 0,
+        amp_dtype: th.dtype | None = None,
+        **kwargs: Any,
+    ):
+        self.reconstruction, self.update, self.rep_steps = reconstruction, update, rep_steps
+        self.micro_batch, self.amp_dtype = micro_batch, amp_dtype
+        self.attention, self.mae_seed = attention, mae_seed
+        self.train_stats: dict[str, float] = {}
+        self.share_cnn = True  # False re-runs the CNNs for the MAE loss, as the release did (benchmarks)
+        super().__init__(policy, env, **kwargs)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        encoder = self.policy.mae.encoder
+        tactile = [s for s in encoder.streams if s != "image"]
+        self.mae_groups = [["image"], tactile] if self.attention == "per_modality" and tactile else None
+        self.mae_optimizer = None
+        if self.reconstruction and self.update == "separate":
+            # The release's plain Adam (eps 1e-8) over the MAE only; it never clips.
+            self.mae_optimizer = th.optim.Adam(self.policy.mae.parameters(), lr=self.lr_schedule(1))
+        self.mae_generator = th.Generator(device=self.device).manual_seed(self.mae_seed)
+
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        if self.amp_dtype is None:
+            return contextlib.nullcontext()
+        return th.autocast(device_type=self.device.type, dtype=self.amp_dtype)
+
+    def _rep_loss(self, obs: dict[str, th.Tensor], tokens: dict | None = None, inputs: dict | None = None):
+        mae = self.policy.mae
+        inputs = mae.encoder.split_obs(obs) if inputs is None else inputs
+        return mae(inputs, tokens, self.mae_groups, self.mae_generator)
+
+    def _ppo_terms(self, values, log_prob, entropy, data, advantages, clip_range, clip_range_vf):
+        ratio = th.exp(log_prob - data.old_log_prob)
+        policy_loss = -th.min(advantages * ratio, advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)).mean()
+        values = values.flatten()
+        if clip_range_vf is not None:
+            values = data.old_values + th.clamp(values - data.old_values, -clip_range_vf, clip_range_vf)
+        value_loss = F.mse_loss(data.returns, values)
+        entropy_loss = -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
+        loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
+        with th.no_grad():
+            log_ratio = log_prob - data.old_log_prob
+            stats = {
+                "pg_loss": policy_loss.detach(), "value_loss": value_loss.detach(), "entropy_loss": entropy_loss.detach(),
+                "approx_kl": th.mean((th.exp(log_ratio) - 1) - log_ratio),
+                "clip_fraction": th.mean((th.abs(ratio - 1) > clip_range).float()),
+            }
+        return loss, stats
+
+    def _chunks(self, n: int, size: int | None) -> list[slice]:
+        size = n if not size else size
+        return [slice(i, min(i + size, n)) for i in range(0, n, size)]
+
+    def train(self) -> None:
+        self.policy.set_training_mode(True)
+        optimizers = [self.policy.optimizer] + ([self.mae_optimizer] if self.mae_optimizer else [])
+        self._update_learning_rate(optimizers)
+        clip_range = self.clip_range(self._current_progress_remaining)
+        clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)
+        policy = self.policy
+        encoder = policy.mae.encoder
+        joint_rep = self.reconstruction and self.update == "joint"
+        # Streams the CNNs must see: the MAE's (all of the env's) when it trains on this batch.
+        token_streams = encoder.streams if joint_rep else policy.features_extractor.streams
+
+        sums: dict[str, list[float]] = {}
+        continue_training = True
+        for epoch in range(self.n_epochs):
+            for data in self.rollout_buffer.get(self.batch_size):
+                n = len(data.advantages)
+                actions = data.actions
+                if isinstance(self.action_space, spaces.Discrete):
+                    actions = actions.long().flatten()
+                advantages = data.advantages
+                if self.normalize_advantage and n > 1:
+                    advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+                if self.mae_optimizer is not None:  # n representation steps, then PPO
+                    for part in self._chunks(n, max(self.batch_size // self.rep_steps, 1)):
+                        self.mae_optimizer.zero_grad()
+                        with self._autocast():
+                            rep, rep_stats = self._rep_loss({k: v[part] for k, v in data.observations.items()})
+                        rep.backward()
+                        self.mae_optimizer.step()
+                        self._accumulate(sums, dict(rep_loss=rep.detach(), **rep_stats), 1.0)
+
+                policy.optimizer.zero_grad()
+                batch_stats: dict[str, th.Tensor] = {}
+                for part in self._chunks(n, self.micro_batch):
+                    w = (part.stop - part.start) / n
+                    obs = {k: v[part] for k, v in data.observations.items()}
+                    sub = type(data)(obs, data.actions[part], data.old_values[part], data.old_log_prob[part],
+                                     advantages[part], data.returns[part])
+                    with self._autocast():
+                        inputs = encoder.split_obs(obs)
+                        tokens = encoder.tokenize(inputs, token_streams)
+                        values, log_prob, entropy = policy.evaluate_tokens(tokens, actions[part])
+                        loss, stats = self._ppo_terms(values.float(), log_prob.float(), entropy, sub,
+                                                      advantages[part], clip_range, clip_range_vf)
+                        if joint_rep:
+                            shared = tokens if self.share_cnn else None
+                            rep, rep_stats = self._rep_loss(obs, shared, inputs)
+                            loss = loss + rep
+                            stats.update(rep_loss=rep.detach(), **rep_stats)
+                    (w * loss).backward()
+                    for key, value in stats.items():
+                        batch_stats[key] = batch_stats.get(key, 0.0) + w * value.float()
+                self._accumulate(sums, batch_stats, 1.0)
+
+                if self.target_kl is not None and batch_stats["approx_kl"] > 1.5 * self.target_kl:
+                    continue_training = False
+                    if self.verbose >= 1:
+                        print(f"Early stopping at step {epoch} due to reaching max kl")
+                    break
+                th.nn.utils.clip_grad_norm_(policy.parameters(), self.max_grad_norm)
+                policy.optimizer.step()
+            self._n_updates += 1
+            if not continue_training:
+                break
+
+        stats = {k: float(np.mean(v)) for k, v in sums.items()}
+        stats["explained_variance"] = float(
+            explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten())
+        )
+        stats["std"] = th.exp(policy.log_std).mean().item()
+        stats["clip_range"] = float(clip_range)
+        self.train_stats = stats
+        for key, value in stats.items():
+            self.logger.record(f"train/{key}", value)
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+
+    @staticmethod
+    def _accumulate(sums: dict[str, list[float]], stats: dict[str, Any], scale: float) -> None:
+        for key, value in stats.items():
+            sums.setdefault(key, []).append(float(value.detach() if th.is_tensor(value) else value) * scale)

@@ -1,0 +1,134 @@
+"""Checkpoints that a killed run can always resume from, and that evaluation can load alone.
+
+A checkpoint is written to a temp file in the same directory, fsynced, then ``os.replace``d into
+``step_<N>.pt``: a kill leaves either the old set of files or the new one, never a truncated
+``step_<N>.pt``. Loading validates format, completeness and the step count, and resumption falls
+back to the previous checkpoint when the newest one is unreadable (ECOSYSTEM: SB3 writes in place).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch
+
+FORMAT = "m3l-checkpoint-v1"
+REQUIRED = ("format", "config", "config_hash", "num_timesteps", "policy", "optimizers", "vecnormalize",
+            "rng", "spaces", "complete")
+STEP_RE = re.compile(r"^step_(\d+)\.pt$")
+
+
+class CheckpointError(RuntimeError):
+    pass
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path: str | Path, write: Any) -> None:
+    """Run ``write(file)`` into a temp sibling of ``path`` and move it into place atomically."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp.{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    _fsync_dir(path.parent)
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    atomic_write_bytes(path, lambda f: f.write(text.encode()))
+
+
+def atomic_write_json(path: str | Path, obj: Any) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+def checkpoint_path(run_dir: str | Path, step: int) -> Path:
+    return Path(run_dir) / "checkpoints" / f"step_{step}.pt"
+
+
+def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {**payload, "format": FORMAT, "complete": True}
+    missing = [k for k in REQUIRED if k not in payload]
+    if missing:
+        raise CheckpointError(f"checkpoint payload lacks {missing}")
+    atomic_write_bytes(path, lambda f: torch.save(payload, f))
+    return path
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Load and validate; raises CheckpointError on anything a resume could not use."""
+    path = Path(path)
+    try:
+        # Our own files: they hold numpy RNG states and gymnasium spaces, not only tensors.
+        payload = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as err:  # truncated zip, bad pickle, missing file
+        raise CheckpointError(f"{path}: unreadable ({type(err).__name__}: {err})") from err
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not an {FORMAT} file")
+    missing = [k for k in REQUIRED if k not in payload]
+    if missing or payload.get("complete") is not True:
+        raise CheckpointError(f"{path}: incomplete checkpoint (missing {missing})")
+    match = STEP_RE.match(path.name)
+    if match and int(match.group(1)) != payload["num_timesteps"]:
+        raise CheckpointError(f"{path}: file name says step {match.group(1)}, content {payload['num_timesteps']}")
+    return payload
+
+
+def list_checkpoints(run_dir: str | Path) -> list[Path]:
+    """Checkpoints of a run, oldest first (evaluation takes the last 4)."""
+    folder = Path(run_dir) / "checkpoints"
+    if not folder.is_dir():
+        return []
+    found = [(int(m.group(1)), p) for p in folder.iterdir() if (m := STEP_RE.match(p.name))]
+    return [p for _, p in sorted(found)]
+
+
+def latest_valid_checkpoint(run_dir: str | Path, config_hash: str | None = None) -> tuple[Path, dict] | None:
+    """Newest checkpoint that loads and belongs to ``config_hash``; skipped ones are warned about."""
+    for path in reversed(list_checkpoints(run_dir)):
+        try:
+            payload = load_checkpoint(path)
+        except CheckpointError as err:
+            warnings.warn(f"skipping invalid checkpoint: {err}", stacklevel=2)
+            continue
+        if config_hash is not None and payload["config_hash"] != config_hash:
+            warnings.warn(f"skipping {path}: made from another config", stacklevel=2)
+            continue
+        return path, payload
+    return None
+
+
+def load_policy(path: str | Path, device: str | torch.device = "cpu"):
+    """(policy in eval mode, RunConfig) from a checkpoint, for evaluation without the trainer.
+
+    The policy is an sb3 ActorCriticPolicy: ``policy.predict(obs, deterministic=...)`` works on
+    frame-stacked observations from :func:`m3l.envfactory.make_env`; ``policy.mae`` holds the MAE.
+    """
+    from m3l.spec import RunConfig
+    from m3l.train import build_policy
+
+    payload = load_checkpoint(path, map_location=device)
+    cfg = RunConfig.model_validate(payload["config"])
+    policy = build_policy(cfg, payload["spaces"]["observation"], payload["spaces"]["action"]).to(device)
+    policy.load_state_dict(payload["policy"])
+    policy.set_training_mode(False)
+    return policy, cfg

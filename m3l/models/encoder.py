@@ -1,0 +1,182 @@
+"""The multimodal encoder shared by the MAE and the policy (REFERENCE 1.1-1.5).
+
+Every modality becomes an 8x8 grid of tokens through its own small CNN; all tactile sensors share
+one CNN and are told apart only by their learned modality embedding. Tokens are masked *after* the
+CNN (early-convolution masking), which is why tokenisation and the transformer are separate calls.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+IMAGE_SIZE, TACTILE_SIZE, GRID = 64, 32, 8
+IMAGE_PATCH, TACTILE_PATCH = IMAGE_SIZE // GRID, TACTILE_SIZE // GRID
+TOKENS_PER_STREAM = GRID * GRID
+
+
+def sincos_2d(grid: int, dim: int) -> torch.Tensor:
+    """Fixed 2D sin-cos table (grid*grid, dim), rows of the grid flattened row-major.
+
+    First half of the channels encodes the row, second half the column; within each half the
+    channels interleave sin and cos of frequencies 10000^(-2j/(dim/2)) (REFERENCE 1.4).
+    """
+    if dim % 4:
+        raise ValueError(f"sin-cos embedding needs dim divisible by 4, got {dim}")
+    half = dim // 2
+    freqs = 10000.0 ** (-torch.arange(0, half, 2, dtype=torch.float64) / half)
+    pos = torch.arange(grid, dtype=torch.float64)[:, None] * freqs  # (grid, half/2)
+    code = torch.stack([pos.sin(), pos.cos()], dim=-1).flatten(1)  # interleaved, (grid, half)
+    rows = code[:, None, :].expand(grid, grid, half)
+    cols = code[None, :, :].expand(grid, grid, half)
+    return torch.cat([rows, cols], dim=-1).reshape(grid * grid, dim).float()
+
+
+class Attention(nn.Module):
+    # False: explicit softmax(QK^T)V, the release's (vit-pytorch) arithmetic; kept only so that
+    # benchmarks can time the fused kernel against it on the same machine.
+    fused = True
+
+    def __init__(self, dim: int, heads: int):
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"dim {dim} is not divisible by heads {heads}")
+        self.heads = heads
+        self.qkv = nn.Linear(dim, 3 * dim, bias=False)
+        self.proj = nn.Linear(dim, dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, n, d = x.shape
+        q, k, v = self.qkv(x).view(b, n, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
+        if self.fused:
+            out = F.scaled_dot_product_attention(q, k, v)
+        else:
+            out = (q @ k.transpose(-2, -1) * q.shape[-1] ** -0.5).softmax(-1) @ v
+        return self.proj(out.transpose(1, 2).reshape(b, n, d))
+
+
+class Block(nn.Module):
+    """Pre-norm transformer block: the residual stream is never normalised, only branch inputs."""
+
+    def __init__(self, dim: int, heads: int, mlp_dim: int):
+        super().__init__()
+        self.norm1, self.attn = nn.LayerNorm(dim), Attention(dim, heads)
+        self.norm2 = nn.LayerNorm(dim)
+        self.mlp = nn.Sequential(nn.Linear(dim, mlp_dim), nn.GELU(), nn.Linear(mlp_dim, dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x + self.attn(self.norm1(x))
+        return x + self.mlp(self.norm2(x))
+
+
+class Transformer(nn.Module):
+    """A stack of pre-norm blocks closed by a LayerNorm (the release's vit-pytorch layout)."""
+
+    def __init__(self, dim: int, depth: int, heads: int, mlp_dim: int):
+        super().__init__()
+        self.blocks = nn.ModuleList(Block(dim, heads, mlp_dim) for _ in range(depth))
+        self.norm = nn.LayerNorm(dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for block in self.blocks:
+            x = block(x)
+        return self.norm(x)
+
+
+def early_cnn(in_channels: int, dim: int, tactile: bool) -> nn.Sequential:
+    """64x64 images or 32x32 taxel maps to an 8x8 grid of dim-channel features.
+
+    The tactile CNN's third conv keeps the resolution (k3 s1) because its input is half the size;
+    widths scale with dim (dim/8, dim/4, dim/2) so that tiny test models stay tiny.
+    """
+    w1, w2, w3 = max(dim // 8, 1), max(dim // 4, 1), max(dim // 2, 1)
+    third = nn.Conv2d(w2, w3, 3, 1, 1) if tactile else nn.Conv2d(w2, w3, 4, 2, 1)
+    return nn.Sequential(
+        nn.Conv2d(in_channels, w1, 4, 2, 1), nn.ReLU(),
+        nn.Conv2d(w1, w2, 4, 2, 1), nn.ReLU(),
+        third, nn.ReLU(),
+        nn.Conv2d(w3, dim, 1),
+    )
+
+
+def patchify(x: torch.Tensor, patch: int) -> torch.Tensor:
+    """(B, C, H, W) -> (B, patches, patch*patch*C), patches row-major, channel fastest inside."""
+    b, c, h, w = x.shape
+    x = x.reshape(b, c, h // patch, patch, w // patch, patch)
+    return x.permute(0, 2, 4, 3, 5, 1).reshape(b, (h // patch) * (w // patch), patch * patch * c)
+
+
+class MultimodalEncoder(nn.Module):
+    """Early CNNs + positional/modality embeddings + ViT over whichever streams it is handed.
+
+    Streams are named ``image`` and ``tactile0..S-1``; callers choose which streams go through one
+    transformer call together, which is how the ``sequential`` baseline keeps modalities apart.
+    """
+
+    def __init__(
+        self,
+        num_tactile: int,
+        frame_stack: int,
+        dim: int = 256,
+        depth: int = 4,
+        heads: int = 4,
+        mlp_dim: int = 512,
+    ):
+        super().__init__()
+        self.num_tactile, self.frame_stack, self.dim = num_tactile, frame_stack, dim
+        channels = 3 * frame_stack
+        self.image_cnn = early_cnn(channels, dim, tactile=False)
+        self.tactile_cnn = early_cnn(channels, dim, tactile=True) if num_tactile else None
+        self.modality = nn.Embedding(1 + num_tactile, dim)
+        self.register_buffer("pos", sincos_2d(GRID, dim), persistent=False)
+        self.transformer = Transformer(dim, depth, heads, mlp_dim)
+
+    @property
+    def streams(self) -> list[str]:
+        return ["image"] + [f"tactile{s}" for s in range(self.num_tactile)]
+
+    def split_obs(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Frame-stacked env observations -> normalised channel-stacked inputs per stream.
+
+        Images arrive as 0..255 (uint8 storage); taxels as symlog forces, mapped by (x+1)/2 as in
+        the release's loader (REFERENCE 1.1). Channel index = 3 * frame + component.
+        """
+        image = obs["image"].float()
+        b, k = image.shape[:2]
+        out = {"image": image.permute(0, 1, 4, 2, 3).reshape(b, 3 * k, IMAGE_SIZE, IMAGE_SIZE) / 255.0}
+        if self.num_tactile and "tactile" in obs:
+            tac = (obs["tactile"].float() + 1.0) / 2.0
+            tac = tac.reshape(b, k, self.num_tactile, 3, TACTILE_SIZE, TACTILE_SIZE)
+            for s in range(self.num_tactile):
+                out[f"tactile{s}"] = tac[:, :, s].reshape(b, 3 * k, TACTILE_SIZE, TACTILE_SIZE)
+        return out
+
+    def tokenize(self, inputs: dict[str, torch.Tensor], streams: list[str] | None = None) -> dict[str, torch.Tensor]:
+        """Per stream (B, 64, dim): conv features + modality embedding + 2D sin-cos position."""
+        streams = self.streams if streams is None else streams
+        tokens = {}
+        tactile = [s for s in streams if s != "image"]
+        if "image" in streams:
+            feat = self.image_cnn(inputs["image"]).flatten(2).transpose(1, 2)
+            tokens["image"] = feat + self.modality.weight[0] + self.pos
+        if tactile:
+            # One batched call: the CNN is shared across sensors, so stacking them is free.
+            x = torch.cat([inputs[s] for s in tactile], dim=0)
+            feats = self.tactile_cnn(x).flatten(2).transpose(1, 2).chunk(len(tactile), dim=0)
+            for name, feat in zip(tactile, feats):
+                tokens[name] = feat + self.modality.weight[1 + int(name[7:])] + self.pos
+        return tokens
+
+    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
+        return self.transformer(tokens)
+
+
+def count_params(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+__all__ = [
+    "GRID", "IMAGE_PATCH", "TACTILE_PATCH", "TOKENS_PER_STREAM", "MultimodalEncoder", "Transformer",
+    "count_params", "early_cnn", "patchify", "sincos_2d",
+]

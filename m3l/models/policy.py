@@ -1,0 +1,173 @@
+"""The PPO policy: MAE encoder without masking -> transformer layer -> mean pool -> MLPs.
+
+The MAE lives inside the features extractor so that ``policy.parameters()`` (and hence sb3's one
+Adam optimizer and its gradient clipping) covers the whole model, as in the release (REFERENCE 1.8).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+from m3l.models.encoder import MultimodalEncoder, Transformer
+from m3l.models.mae import MAE
+
+
+def _num_tactile(space: spaces.Dict) -> int:
+    return space["tactile"].shape[1] // 3 if "tactile" in space.spaces else 0
+
+
+class M3LExtractor(BaseFeaturesExtractor):
+    """Builds the MAE and the policy's transformer layer(s); outputs pooled features.
+
+    ``heads="shared"``: one transformer layer for actor and critic (release), features (B, dim).
+    ``heads="separate"``: one layer each (paper); features (B, 2*dim) = [actor | critic], which a
+    :class:`SplitMlpExtractor` cuts apart, so sb3 still sees a single shared extractor and the MAE
+    is built once.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        model: dict[str, Any],
+        policy_streams: str = "all",
+        attention: str = "joint",
+        mask_ratio: float = 0.95,
+        beta_tactile: float = 10.0,
+        loss_on: str = "all",
+    ):
+        separate = model.get("actor_critic_layers", "shared") == "separate"
+        dim = model["dim"]
+        super().__init__(observation_space, features_dim=dim * (2 if separate else 1))
+        frame_stack = observation_space["image"].shape[0]
+        encoder = MultimodalEncoder(
+            _num_tactile(observation_space), frame_stack, dim, model["depth"], model["heads"], model["mlp_dim"]
+        )
+        self.mae = MAE(
+            encoder, model["decoder_dim"], model["decoder_depth"], model["decoder_heads"],
+            model["decoder_mlp_dim"], mask_ratio, beta_tactile, loss_on,
+        )
+        layer = lambda: Transformer(dim, model["policy_layers"], model["heads"], model["mlp_dim"])
+        self.heads = nn.ModuleList([layer(), layer()] if separate else [layer()])
+        streams = encoder.streams if policy_streams == "all" else ["image"]
+        self.streams = streams
+        if attention == "per_modality":
+            self.groups = [g for g in (["image"], [s for s in streams if s != "image"]) if g and g[0] in streams]
+        else:
+            self.groups = [streams]
+
+    @property
+    def encoder(self) -> MultimodalEncoder:
+        return self.mae.encoder
+
+    def encode(self, tokens: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Unmasked encoder output over the policy's streams, (B, N, dim), groups concatenated."""
+        return torch.cat([self.encoder(torch.cat([tokens[s] for s in g], dim=1)) for g in self.groups], 1)
+
+    def features_from_tokens(self, tokens: dict[str, torch.Tensor]) -> torch.Tensor:
+        z = self.encode(tokens)
+        return torch.cat([head(z).mean(dim=1) for head in self.heads], dim=1)
+
+    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        inputs = self.encoder.split_obs(obs)
+        return self.features_from_tokens(self.encoder.tokenize(inputs, self.streams))
+
+
+class SplitMlpExtractor(nn.Module):
+    """sb3's MlpExtractor contract (forward / forward_actor / forward_critic, latent dims), with
+    the actor and critic reading their own slice of the features when the heads are separate."""
+
+    def __init__(self, dim: int, split: bool, pi: list[int], vf: list[int], activation: type[nn.Module]):
+        super().__init__()
+        self.dim, self.split = dim, split
+
+        def mlp(sizes: list[int]) -> nn.Sequential:
+            layers, last = [], dim
+            for size in sizes:
+                layers += [nn.Linear(last, size), activation()]
+                last = size
+            return nn.Sequential(*layers)
+
+        self.policy_net, self.value_net = mlp(pi), mlp(vf)
+        self.latent_dim_pi = pi[-1] if pi else dim
+        self.latent_dim_vf = vf[-1] if vf else dim
+
+    def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
+        return self.policy_net(features[:, : self.dim] if self.split else features)
+
+    def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
+        return self.value_net(features[:, self.dim :] if self.split else features)
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.forward_actor(features), self.forward_critic(features)
+
+
+class M3LPolicy(ActorCriticPolicy):
+    """ActorCriticPolicy with the M3L extractor; PyTorch default init (the release forces
+    ``ortho_init=False``) and no image scaling by sb3 (the extractor divides by 255 itself)."""
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        action_space: spaces.Box,
+        lr_schedule: Any,
+        model: dict[str, Any],
+        policy_streams: str = "all",
+        attention: str = "joint",
+        mask_ratio: float = 0.95,
+        beta_tactile: float = 10.0,
+        loss_on: str = "all",
+        **kwargs: Any,
+    ):
+        self._model_cfg = dict(model)
+        kwargs.setdefault("net_arch", {"pi": list(model["net_arch"]), "vf": list(model["net_arch"])})
+        kwargs.setdefault("activation_fn", nn.Tanh)
+        kwargs.setdefault("log_std_init", model.get("log_std_init", 0.0))
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            ortho_init=False,
+            features_extractor_class=M3LExtractor,
+            features_extractor_kwargs={
+                "model": model, "policy_streams": policy_streams, "attention": attention,
+                "mask_ratio": mask_ratio, "beta_tactile": beta_tactile, "loss_on": loss_on,
+            },
+            share_features_extractor=True,
+            normalize_images=False,
+            **kwargs,
+        )
+
+    def _build_mlp_extractor(self) -> None:
+        dim = self._model_cfg["dim"]
+        split = self.features_dim == 2 * dim
+        self.mlp_extractor = SplitMlpExtractor(
+            dim, split, self.net_arch["pi"], self.net_arch["vf"], self.activation_fn
+        ).to(self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(model=self._model_cfg)
+        data.update(self.features_extractor_kwargs)
+        for key in ("features_extractor_class", "features_extractor_kwargs", "ortho_init", "normalize_images"):
+            data.pop(key, None)
+        return data
+
+    @property
+    def mae(self) -> MAE:
+        return self.features_extractor.mae
+
+    def evaluate_tokens(
+        self, tokens: dict[str, torch.Tensor], actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``evaluate_actions`` from precomputed tokens, so that the MAE and PPO losses of one
+        minibatch share a single CNN pass (same gradients as two passes, half the CNN cost)."""
+        features = self.features_extractor.features_from_tokens(tokens)
+        latent_pi, latent_vf = self.mlp_extractor(features)
+        distribution = self._get_action_dist_from_latent(latent_pi)
+        return self.value_net(latent_vf), distribution.log_prob(actions), distribution.entropy()

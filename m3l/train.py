@@ -1,0 +1,268 @@
+"""One training run: build env and learner from a RunConfig, resume if possible, log, checkpoint.
+
+The loop is sb3's ``learn()`` unrolled (``_setup_learn``, then collect_rollouts / train) so that
+checkpoints land between a ``train()`` and the next rollout: the only moment at which the rollout
+buffer is empty and the whole learning state is the model, its optimizers, VecNormalize and the
+RNGs. Env simulator states are not saved; a resumed run starts fresh episodes from env seeds
+derived from (seed, step), so it continues the same experiment but is not bit-identical to an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime
+import json
+import math
+import os
+import random
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+import yaml
+from gymnasium import spaces
+from stable_baselines3.common.logger import configure as configure_logger
+from stable_baselines3.common.vec_env import VecNormalize
+from tqdm.auto import tqdm
+
+from m3l.algo import PPOMAE, CompactDictRolloutBuffer
+from m3l.checkpoint import (
+    atomic_write_json,
+    atomic_write_text,
+    checkpoint_path,
+    latest_valid_checkpoint,
+    save_checkpoint,
+)
+from m3l.envfactory import make_vec_env
+from m3l.methods import get_method
+from m3l.models.policy import M3LPolicy
+from m3l.spec import RunConfig, diff_configs
+
+LOG_COLUMNS = [
+    "env_steps", "iteration", "episode_return", "episode_length", "success_rate", "rep_loss",
+    "rec_image", "rec_tactile", "pg_loss", "value_loss", "entropy_loss", "approx_kl", "clip_fraction",
+    "explained_variance", "std", "fps", "rollout_fps", "update_seconds", "wall_time",
+]
+
+
+class ConfigMismatchError(RuntimeError):
+    """A run directory exists for a different resolved config; resuming would mix experiments."""
+
+
+def derived_seed(seed: int, *purpose: int) -> int:
+    """Independent 32-bit seeds per component (buffer shuffling, masks, env resets after resume)."""
+    return int(np.random.SeedSequence([seed, *purpose]).generate_state(1)[0])
+
+
+def policy_kwargs(cfg: RunConfig) -> dict[str, Any]:
+    method = get_method(cfg.method)
+    return {
+        "model": cfg.model.model_dump(), "policy_streams": method.policy_streams, "attention": method.attention,
+        "mask_ratio": cfg.train.mask_ratio, "beta_tactile": cfg.train.beta_tactile, "loss_on": cfg.train.rec_loss,
+    }
+
+
+def build_policy(cfg: RunConfig, observation_space: spaces.Dict, action_space: spaces.Space) -> M3LPolicy:
+    """The policy alone (evaluation); lr is irrelevant there, so a constant schedule."""
+    return M3LPolicy(observation_space, action_space, lambda _: cfg.train.learning_rate, **policy_kwargs(cfg))
+
+
+def resolve_device(name: str) -> str:
+    return ("cuda" if th.cuda.is_available() else "cpu") if name == "auto" else name
+
+
+def build_model(cfg: RunConfig, env: Any) -> PPOMAE:
+    t, method = cfg.train, get_method(cfg.method)
+    return PPOMAE(
+        M3LPolicy, env,
+        learning_rate=t.learning_rate, n_steps=t.rollout // t.n_envs, batch_size=t.batch_size,
+        n_epochs=t.n_epochs, gamma=t.gamma, gae_lambda=t.gae_lambda, clip_range=t.clip_range,
+        ent_coef=t.ent_coef, vf_coef=t.vf_coef, max_grad_norm=t.max_grad_norm, target_kl=t.target_kl,
+        policy_kwargs=policy_kwargs(cfg), seed=cfg.seed, device=resolve_device(t.device), verbose=0,
+        rollout_buffer_class=CompactDictRolloutBuffer,
+        rollout_buffer_kwargs={"tactile_dtype": t.tactile_dtype, "seed": derived_seed(cfg.seed, 1)},
+        reconstruction=method.reconstruction, update=t.update, rep_steps=t.rep_steps,
+        micro_batch=t.micro_batch, attention=method.attention, mae_seed=derived_seed(cfg.seed, 2),
+        amp_dtype=th.bfloat16 if t.amp == "bf16" else None,
+    )
+
+
+def make_training_env(cfg: RunConfig) -> VecNormalize:
+    """Parallel envs + reward normalisation exactly as the release (norm_obs False)."""
+    venv = make_vec_env(cfg.task, cfg, cfg.seed, "train", cfg.train.n_envs)
+    return VecNormalize(venv, norm_obs=False, norm_reward=cfg.train.normalize_reward, gamma=cfg.train.gamma)
+
+
+# --- run directory --------------------------------------------------------------------------------
+
+def prepare_run_dir(cfg: RunConfig, run_dir: str | Path) -> Path:
+    """Bind ``run_dir`` to ``cfg``: write config.yaml on first use, refuse a different config later."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config_file = run_dir / "config.yaml"
+    current = {**cfg.to_dict(), "config_hash": cfg.config_hash()}
+    if config_file.exists():
+        stored = yaml.safe_load(config_file.read_text()) or {}
+        stored.pop("config_hash", None)
+        differing = diff_configs(stored, cfg.to_dict())
+        if differing:
+            raise ConfigMismatchError(
+                f"{run_dir} was created from a different config; differing fields: {', '.join(differing)}. "
+                "Use another experiment name or results root, or delete the directory."
+            )
+    else:
+        atomic_write_text(config_file, yaml.safe_dump(current, sort_keys=False))
+    for stale in (run_dir / "checkpoints").glob(".*.tmp.*") if (run_dir / "checkpoints").is_dir() else []:
+        stale.unlink(missing_ok=True)  # left by a kill during a checkpoint write
+    return run_dir
+
+
+def is_done(run_dir: str | Path) -> bool:
+    return (Path(run_dir) / "done.json").exists()
+
+
+def _truncate_log(path: Path, max_step: int) -> None:
+    """Drop log rows written after the checkpoint being resumed: those steps are redone."""
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) <= max_step]
+    lines = [",".join(LOG_COLUMNS)] + [",".join(r.get(c, "") for c in LOG_COLUMNS) for r in rows]
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+# --- state capture / restore ------------------------------------------------------------------------
+
+def _capture(model: PPOMAE, env: VecNormalize, cfg: RunConfig, iteration: int) -> dict[str, Any]:
+    rng = {
+        "python": random.getstate(), "numpy": np.random.get_state(), "torch": th.get_rng_state(),
+        "mae": model.mae_generator.get_state(), "buffer": model.rollout_buffer.rng.bit_generator.state,
+    }
+    if th.cuda.is_available():
+        rng["cuda"] = th.cuda.get_rng_state_all()
+    return {
+        "config": cfg.to_dict(), "config_hash": cfg.config_hash(), "num_timesteps": int(model.num_timesteps),
+        "n_updates": int(model._n_updates), "iteration": iteration, "episode_num": int(model._episode_num),
+        "policy": model.policy.state_dict(),
+        "optimizers": {
+            "policy": model.policy.optimizer.state_dict(),
+            "mae": model.mae_optimizer.state_dict() if model.mae_optimizer is not None else None,
+        },
+        "vecnormalize": {"ret_rms": vars(env.ret_rms).copy(), "obs_rms": env.__dict__.get("obs_rms"),
+                         "training": env.training},
+        "rng": rng,
+        "spaces": {"observation": model.observation_space, "action": model.action_space},
+        "saved_at": datetime.datetime.now(datetime.UTC).isoformat(),
+    }
+
+
+def _restore(model: PPOMAE, env: VecNormalize, payload: dict[str, Any]) -> int:
+    model.policy.load_state_dict(payload["policy"])
+    model.policy.optimizer.load_state_dict(payload["optimizers"]["policy"])
+    if model.mae_optimizer is not None:
+        model.mae_optimizer.load_state_dict(payload["optimizers"]["mae"])
+    vars(env.ret_rms).update(payload["vecnormalize"]["ret_rms"])
+    if payload["vecnormalize"]["obs_rms"] is not None:
+        env.obs_rms = payload["vecnormalize"]["obs_rms"]
+    model.num_timesteps = payload["num_timesteps"]
+    model._n_updates = payload["n_updates"]
+    model._episode_num = payload["episode_num"]
+    rng = payload["rng"]
+    random.setstate(rng["python"])
+    np.random.set_state(rng["numpy"])
+    th.set_rng_state(rng["torch"])
+    if "cuda" in rng and th.cuda.is_available():
+        th.cuda.set_rng_state_all(rng["cuda"])
+    model.mae_generator.set_state(rng["mae"])
+    model.rollout_buffer.rng.bit_generator.state = rng["buffer"]
+    return payload["iteration"]
+
+
+# --- the run ----------------------------------------------------------------------------------------
+
+def _mean(values: Any) -> float:
+    values = list(values)
+    return float(np.mean(values)) if values else math.nan
+
+
+def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True) -> dict[str, Any]:
+    """Train (or resume, or skip if finished) one run into ``run_dir``; returns done.json's content."""
+    run_dir = prepare_run_dir(cfg, run_dir)
+    if is_done(run_dir):
+        return json.loads((run_dir / "done.json").read_text())
+    if cfg.train.torch_threads:
+        th.set_num_threads(cfg.train.torch_threads)
+
+    env = make_training_env(cfg)
+    try:
+        model = build_model(cfg, env)
+        model.set_logger(configure_logger(None, []))
+        iteration, resumed_from = 0, None
+        found = latest_valid_checkpoint(run_dir, cfg.config_hash())
+        if found is not None:
+            resumed_from, payload = found
+            iteration = _restore(model, env, payload)
+        # Env i resets with base + i; the base is derived rather than the bare seed so that run
+        # seeds never share env streams (seed 0's env 1 == seed 1's env 0 with seed + rank), and
+        # it moves with the step so that a resumed run does not replay its first episodes.
+        env.seed(derived_seed(cfg.seed, 3, model.num_timesteps))
+        log_path = run_dir / "train_log.csv"
+        _truncate_log(log_path, model.num_timesteps if found else -1)
+
+        total = cfg.train.total_steps
+        _, callback = model._setup_learn(total - model.num_timesteps, None, reset_num_timesteps=False)
+        callback.on_training_start(locals(), globals())
+        last_ckpt = model.num_timesteps
+        every = cfg.train.checkpoint_every
+        new_log = not log_path.exists()
+        bar = tqdm(total=total, initial=model.num_timesteps, desc=cfg.run_id, unit="step",
+                   disable=not progress, dynamic_ncols=True)
+        start = time.time()
+        with open(log_path, "a", newline="") as log_file:
+            writer = csv.DictWriter(log_file, LOG_COLUMNS)
+            if new_log:
+                writer.writeheader()
+            while model.num_timesteps < total:
+                before, t0 = model.num_timesteps, time.time()
+                if not model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps):
+                    break
+                t1 = time.time()
+                model._update_current_progress_remaining(model.num_timesteps, total)
+                model.train()
+                t2 = time.time()
+                iteration += 1
+                steps = model.num_timesteps - before
+                s = model.train_stats
+                writer.writerow({
+                    "env_steps": model.num_timesteps, "iteration": iteration,
+                    "episode_return": _mean(ep["r"] for ep in model.ep_info_buffer),
+                    "episode_length": _mean(ep["l"] for ep in model.ep_info_buffer),
+                    "success_rate": _mean(model.ep_success_buffer),
+                    **{k: s.get(k, math.nan) for k in LOG_COLUMNS[5:15]},
+                    "fps": steps / (t2 - t0), "rollout_fps": steps / (t1 - t0), "update_seconds": t2 - t1,
+                    "wall_time": time.time() - start,
+                })
+                log_file.flush()
+                os.fsync(log_file.fileno())
+                finished = model.num_timesteps >= total
+                if model.num_timesteps // every > last_ckpt // every or finished:
+                    save_checkpoint(checkpoint_path(run_dir, model.num_timesteps), _capture(model, env, cfg, iteration))
+                    last_ckpt = model.num_timesteps
+                bar.update(steps)
+                bar.set_postfix(ret=f"{_mean(ep['r'] for ep in model.ep_info_buffer):.3g}",
+                                fps=f"{steps / (t2 - t0):.1f}")
+        bar.close()
+        callback.on_training_end()
+        summary = {
+            "run_id": cfg.run_id, "env_steps": int(model.num_timesteps), "config_hash": cfg.config_hash(),
+            "checkpoint": str(checkpoint_path(run_dir, model.num_timesteps).relative_to(run_dir)),
+            "resumed_from": str(resumed_from) if resumed_from else None,
+            "finished_at": datetime.datetime.now(datetime.UTC).isoformat(),
+        }
+        atomic_write_json(run_dir / "done.json", summary)
+        return summary
+    finally:
+        env.close()

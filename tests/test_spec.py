@@ -1,0 +1,121 @@
+"""Spec validation: every kind of bad input fails at load with the offending field named."""
+
+from __future__ import annotations
+
+import pytest
+
+from m3l.spec import SpecError, diff_configs, load_spec, parse_spec
+
+BASE = {"experiment": "e", "tasks": ["insertion"], "methods": ["m3l"], "seeds": [0]}
+
+
+def spec(**changes):
+    return parse_spec({**BASE, **changes})
+
+
+def error(**changes) -> str:
+    with pytest.raises(SpecError) as info:
+        spec(**changes)
+    return str(info.value)
+
+
+def test_defaults_are_the_papers():
+    cfg = spec().runs()[0]
+    t, m = cfg.train, cfg.model
+    assert (t.n_envs, t.rollout, t.batch_size, t.n_epochs, t.learning_rate) == (8, 32768, 512, 10, 1e-4)
+    assert (t.gamma, t.gae_lambda, t.clip_range, t.ent_coef, t.vf_coef, t.max_grad_norm) == (0.99, 0.95, 0.2, 0, 0.5, 0.5)
+    assert (t.mask_ratio, t.beta_tactile, t.frame_stack, t.total_steps, t.checkpoint_every) == (0.95, 10, 4, 3_000_000, 100_000)
+    assert (t.rec_loss, t.update, m.actor_critic_layers) == ("all", "joint", "shared")  # release behaviour
+    assert (m.dim, m.depth, m.heads, m.mlp_dim, m.decoder_depth, m.decoder_mlp_dim, m.policy_layers) == (256, 4, 4, 512, 3, 1024, 1)
+
+
+def test_task_defaults_and_precedence():
+    s = spec(tasks=["insertion", "door", "hand"])
+    by_task = {r.task: r for r in s.runs()}
+    assert by_task["door"].train.rollout == 4800 and by_task["insertion"].train.rollout == 32768
+    assert by_task["hand"].train.update == "separate" and by_task["hand"].train.rep_steps == 16
+    s = spec(tasks=["door", "hand"], train={"rollout": 256, "batch_size": 64},
+             task_overrides={"hand": {"train": {"rollout": 512}}})
+    by_task = {r.task: r for r in s.runs()}
+    assert by_task["door"].train.rollout == 256  # the spec's explicit value beats the built-in default
+    assert by_task["hand"].train.rollout == 512  # task_overrides beat both
+    assert by_task["hand"].train.update == "separate"
+
+
+def test_runs_ids_and_dirs(tmp_path):
+    s = spec(tasks=["insertion", "door"], methods=["m3l", "end_to_end"], n_seeds=2, seeds=None)
+    runs = s.runs()
+    assert len(runs) == 8
+    assert runs[0].run_id == "insertion/m3l/seed0"
+    assert runs[-1].run_dir(tmp_path) == tmp_path / "e" / "door" / "end_to_end" / "seed1"
+    assert len({r.config_hash() for r in runs}) == 8
+
+
+def test_yaml_scientific_notation(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text("experiment: e\ntasks: [insertion]\nmethods: [m3l]\nseeds: [0]\n"
+                    "train: {learning_rate: 3e-4, total_steps: 3e6}\n")
+    cfg = load_spec(path).runs()[0]
+    assert cfg.train.learning_rate == 3e-4 and cfg.train.total_steps == 3_000_000
+
+
+@pytest.mark.parametrize("changes,field", [
+    ({"typo": 1}, "typo"),
+    ({"train": {"batchsize": 64}}, "train.batchsize"),
+    ({"model": {"dims": 64}}, "model.dims"),
+    ({"env": {"pads": 8}}, "env.pads"),
+    ({"task_overrides": {"door": {"trian": {}}}}, "task_overrides.door.trian"),
+])
+def test_unknown_keys(changes, field):
+    msg = error(**changes)
+    assert field in msg and "Extra inputs are not permitted" in msg
+
+
+@pytest.mark.parametrize("changes,field", [
+    ({"train": {"n_envs": "8"}}, "train.n_envs"),
+    ({"train": {"learning_rate": "fast"}}, "train.learning_rate"),
+    ({"train": {"total_steps": 2.5}}, "train.total_steps"),
+    ({"model": {"net_arch": 256}}, "model.net_arch"),
+    ({"seeds": "0"}, "seeds"),
+    ({"tasks": "insertion"}, "tasks"),
+])
+def test_wrong_types(changes, field):
+    assert field in error(**changes)
+
+
+@pytest.mark.parametrize("changes,words", [
+    ({"tasks": ["insertoin"]}, ["tasks", "insertoin"]),
+    ({"methods": ["m4l"]}, ["methods", "m4l"]),
+    ({"task_overrides": {"drawer": {}}}, ["task_overrides", "drawer"]),
+    ({"tasks": []}, ["tasks"]),
+])
+def test_unknown_tasks_and_methods(changes, words):
+    msg = error(**changes)
+    assert all(w in msg for w in words)
+
+
+@pytest.mark.parametrize("changes,words", [
+    ({"train": {"batch_size": 1024, "rollout": 512}}, ["train.batch_size", "larger than train.rollout"]),
+    ({"train": {"rollout": 100, "n_envs": 8}}, ["train.rollout", "multiple of train.n_envs"]),
+    ({"train": {"mask_ratio": 1.0}}, ["train.mask_ratio"]),
+    ({"train": {"n_envs": 0}}, ["train.n_envs"]),
+    ({"train": {"gamma": 1.5}}, ["train.gamma"]),
+    ({"train": {"checkpoint_every": 10, "total_steps": 5}}, ["train.checkpoint_every"]),
+    ({"model": {"dim": 30, "heads": 4}}, ["model.dim", "model.heads"]),
+    ({"env": {"pad_resolution": 16}}, ["env.pad_resolution"]),
+    ({"train": {"rec_loss": "some"}}, ["train.rec_loss"]),
+    ({"seeds": [0], "n_seeds": 3}, ["seeds", "n_seeds"]),
+    ({"seeds": [-1]}, ["seeds"]),
+    ({"experiment": "a/b"}, ["experiment"]),
+    ({"tasks": ["door"], "task_overrides": {"door": {"train": {"batch_size": 9000}}}},
+     ["task_overrides.door.train", "batch_size"]),
+])
+def test_impossible_values(changes, words):
+    msg = error(**changes)
+    assert all(w in msg for w in words), msg
+
+
+def test_diff_configs_names_fields():
+    a = spec().runs()[0].to_dict()
+    b = spec(train={"learning_rate": 3e-4}, model={"depth": 2}).runs()[0].to_dict()
+    assert diff_configs(a, b) == ["model.depth", "train.learning_rate"]

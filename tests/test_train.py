@@ -1,0 +1,178 @@
+"""End to end: a smoke run writes logs and checkpoints; kills and reruns resume; specs bind dirs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from conftest import TINY_MODEL
+
+from m3l.checkpoint import list_checkpoints, load_checkpoint, load_policy
+from m3l.envfactory import make_env
+from m3l.run import main as run_main
+from m3l.spec import parse_spec
+from m3l.train import ConfigMismatchError, train_run
+
+HERE = Path(__file__).parent
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(HERE.parent)}
+
+
+def write_spec(path: Path, **changes) -> Path:
+    spec = {
+        "experiment": "smoke", "tasks": ["fake"], "methods": ["m3l"], "seeds": [0],
+        "train": {"n_envs": 2, "rollout": 64, "batch_size": 32, "n_epochs": 1, "total_steps": 512,
+                  "checkpoint_every": 128, "torch_threads": 1},
+        "model": TINY_MODEL, "env": {"max_episode_steps": 25},
+    }
+    for key, value in changes.items():
+        spec[key] = {**spec[key], **value} if isinstance(value, dict) else value
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+def read_log(run_dir: Path) -> list[dict]:
+    with open(run_dir / "train_log.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def insertion_available() -> bool:
+    try:
+        import gymnasium as gym
+
+        import m3l.envs  # noqa: F401
+
+        env = gym.make("m3l/Insertion-v0", pad_resolution=8)
+        env.reset(seed=0)
+        env.close()
+        return True
+    except Exception:  # noqa: BLE001 (any failure of a work-in-progress env means: skip)
+        return False
+
+
+@pytest.mark.skipif(not insertion_available(), reason="m3l/Insertion-v0 not importable yet")
+def test_smoke_training_on_insertion(tmp_path):
+    spec = parse_spec({
+        "experiment": "smoke", "tasks": ["insertion"], "methods": ["m3l"], "seeds": [0],
+        "train": {"n_envs": 2, "rollout": 256, "batch_size": 64, "n_epochs": 1, "total_steps": 2048,
+                  "checkpoint_every": 1024, "torch_threads": 1},
+        "model": TINY_MODEL, "env": {"pad_resolution": 8},
+    })
+    cfg = spec.runs()[0]
+    run_dir = cfg.run_dir(tmp_path)
+    summary = train_run(cfg, run_dir, progress=False)
+    assert summary["env_steps"] == 2048
+    assert [p.name for p in list_checkpoints(run_dir)] == ["step_1024.pt", "step_2048.pt"]
+    rows = read_log(run_dir)
+    assert [int(r["env_steps"]) for r in rows] == list(range(256, 2049, 256))
+    assert all(np.isfinite(float(r["rep_loss"])) and float(r["fps"]) > 0 for r in rows)
+    assert yaml.safe_load((run_dir / "config.yaml").read_text())["config_hash"] == cfg.config_hash()
+    # the evaluation API: policy + config from a checkpoint, acting on a make_env observation
+    policy, loaded = load_policy(list_checkpoints(run_dir)[-1])
+    assert loaded == cfg
+    env = make_env("insertion", loaded, seed=5, condition="test")
+    obs, _ = env.reset(seed=5)
+    action, _ = policy.predict(obs, deterministic=True)
+    assert action.shape == (3,)
+    env.close()
+
+
+def test_kill_and_rerun_resumes(tmp_path):
+    spec = write_spec(tmp_path / "spec.yaml")
+    root = tmp_path / "results"
+    cmd = [sys.executable, str(HERE / "run_with_fakes.py"), str(spec), "--results-root", str(root), "--no-progress"]
+    run_dir = root / "smoke" / "fake" / "m3l" / "seed0"
+    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while not list_checkpoints(run_dir) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert list_checkpoints(run_dir), proc.stderr.read().decode()[-2000:] if proc.poll() is not None else "timeout"
+    assert proc.poll() is None, "the run finished before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed_at = max(int(r["env_steps"]) for r in read_log(run_dir))
+    first_ckpt = load_checkpoint(list_checkpoints(run_dir)[-1])["num_timesteps"]
+    assert not (run_dir / "done.json").exists()
+    assert killed_at < 512
+
+    out = subprocess.run(cmd, check=False, env=ENV, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    done = json.loads((run_dir / "done.json").read_text())
+    assert done["env_steps"] == 512 and done["resumed_from"].endswith(f"step_{first_ckpt}.pt")
+    steps = [int(r["env_steps"]) for r in read_log(run_dir)]
+    assert steps == list(range(64, 513, 64))  # continues, no step logged twice, none lost
+    assert [p.name for p in list_checkpoints(run_dir)] == ["step_128.pt", "step_256.pt", "step_384.pt", "step_512.pt"]
+    final = load_checkpoint(list_checkpoints(run_dir)[-1])
+    assert final["num_timesteps"] == 512 and final["n_updates"] == 8
+
+    again = subprocess.run(cmd, check=False, env=ENV, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and "done, skipped" in again.stderr
+
+
+def test_resume_restores_learning_state(tmp_path):
+    spec = parse_spec(yaml.safe_load(write_spec(tmp_path / "s.yaml", env={"vec_env": "dummy"},
+                                                train={"total_steps": 128, "checkpoint_every": 64}).read_text()))
+    cfg = spec.runs()[0]
+    run_dir = cfg.run_dir(tmp_path)
+    train_run(cfg, run_dir, progress=False)
+    first, last = (load_checkpoint(p) for p in list_checkpoints(run_dir))
+    assert first["num_timesteps"] == 64 and last["num_timesteps"] == 128
+    # resuming from step 64 (as after a kill) reproduces the update from the stored state:
+    # optimizer moments, VecNormalize statistics and RNGs come back, not fresh ones.
+    os.remove(list_checkpoints(run_dir)[-1])
+    os.remove(run_dir / "done.json")
+    train_run(cfg, run_dir, progress=False)
+    again = load_checkpoint(list_checkpoints(run_dir)[-1])
+    assert again["num_timesteps"] == 128 and again["n_updates"] == last["n_updates"]
+    assert again["vecnormalize"]["ret_rms"]["count"] > first["vecnormalize"]["ret_rms"]["count"]
+    assert again["optimizers"]["policy"]["state"][0]["step"] == last["optimizers"]["policy"]["state"][0]["step"]
+
+
+def test_corrupt_newest_checkpoint_falls_back(tmp_path):
+    spec = parse_spec(yaml.safe_load(write_spec(tmp_path / "s.yaml", env={"vec_env": "dummy"},
+                                                train={"total_steps": 192, "checkpoint_every": 64}).read_text()))
+    cfg = spec.runs()[0]
+    run_dir = cfg.run_dir(tmp_path)
+    train_run(cfg, run_dir, progress=False)
+    newest = list_checkpoints(run_dir)[-1]
+    newest.write_bytes(newest.read_bytes()[:1000])  # truncated, as by a kill mid-write elsewhere
+    os.remove(run_dir / "done.json")
+    with pytest.warns(UserWarning, match="skipping invalid checkpoint"):
+        summary = train_run(cfg, run_dir, progress=False)
+    assert summary["resumed_from"].endswith("step_128.pt")
+    assert load_checkpoint(newest)["num_timesteps"] == 192
+
+
+def test_changed_config_is_refused(tmp_path, capsys):
+    spec = write_spec(tmp_path / "spec.yaml", train={"total_steps": 64, "checkpoint_every": 64},
+                      env={"vec_env": "dummy"})
+    root = tmp_path / "r"
+    assert run_main([str(spec), "--results-root", str(root), "--no-progress"]) == 0
+    write_spec(spec, train={"total_steps": 64, "checkpoint_every": 64, "learning_rate": 3e-4},
+               env={"vec_env": "dummy"})
+    assert run_main([str(spec), "--results-root", str(root), "--no-progress"]) == 3
+    assert "train.learning_rate" in capsys.readouterr().err
+    cfg = parse_spec(yaml.safe_load(spec.read_text())).runs()[0]
+    with pytest.raises(ConfigMismatchError, match="train.learning_rate"):
+        train_run(cfg, cfg.run_dir(root))
+
+
+def test_dry_run_and_run_selection(tmp_path, capsys):
+    spec = write_spec(tmp_path / "spec.yaml", methods=["m3l", "end_to_end"], seeds=[0, 1])
+    assert run_main([str(spec), "--dry-run", "--results-root", str(tmp_path)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 4 and lines[0].startswith("fake/m3l/seed0\t")
+    assert lines[0].split("\t")[1] == str(tmp_path / "smoke" / "fake" / "m3l" / "seed0")
+    assert run_main([str(spec), "--dry-run", "--run", "fake/end_to_end/seed1"]) == 0
+    assert capsys.readouterr().out.count("\n") == 1
+    assert run_main([str(spec), "--dry-run", "--run", "fake/x/seed9"]) == 2
+    assert torch.get_num_threads() >= 1
