@@ -245,7 +245,7 @@ def test_golden_physics_after_reset():
 
 
 # Measured with mujoco 3.3.7, native CCD off, 8x8 pads: update only for an intended physics change.
-GOLDEN = {"ncon": 22, "tactile_sum": 8.058152, "peg_pos": [-0.07761038, -0.08141655, 0.11722285]}
+GOLDEN = {"ncon": 22, "tactile_sum": 8.056595, "peg_pos": [-0.07760622, -0.08141626, 0.11587679]}
 
 
 def test_every_peg_name_resolves():
@@ -257,3 +257,10 @@ def test_oracle_at_the_default_32x32_pads():
     for seed, peg in enumerate(["trapezoidal/round22", "rectangle/square30", "v_shape/round17"]):
         success, info = run_oracle(env, peg, seed)
         assert success, f"{peg} at 32x32 pads: {info['peg_pos'] - info['target_pos']}"
+
+
+def test_reset_starts_at_rest(touch_env):
+    """The cached grasp is an equilibrium: nothing sinks or slides during the first steps."""
+    _, info = touch_env.reset(seed=9, options={"peg": "horizontal/round22"})
+    speed = np.linalg.norm(touch_env.data.qvel[touch_env.ids.peg_dof : touch_env.ids.peg_dof + 3])
+    assert speed < 5e-3, f"peg moves at {speed * 1e3:.1f} mm/s right after reset"

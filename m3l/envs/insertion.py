@@ -38,6 +38,7 @@ from m3l.envs.insertion_scene import (
     GROUP_INACTIVE,
     GROUP_VISIBLE,
     HANDLES,
+    BASE_KP,
     PAD_HALF_THICKNESS,
     PAD_HEIGHT,
     PEG_HEIGHT,
@@ -178,11 +179,16 @@ class InsertionEnv(gym.Env):
         d.ctrl[3] = FINGER_CLOSED
         gravity = m.opt.gravity.copy()
         m.opt.gravity[:] = 0
-        mujoco.mj_step(m, d, nstep=60)  # 0.12 s: contact and the grip force build up
+        mujoco.mj_step(m, d, nstep=40)  # 0.08 s: contact and the grip force build up
+        # Lower base and peg by the servo's static sag under the peg's weight (m g / kp), so that
+        # gravity finds the grasp in equilibrium instead of sinking for the next half second.
+        sag = m.body_mass[ids.peg_body] * np.linalg.norm(gravity) / BASE_KP
+        d.qpos[ids.base_qpos[2]] -= sag
+        d.qpos[ids.peg_qpos + 2] -= sag
         m.opt.gravity[:] = gravity
-        mujoco.mj_step(m, d, nstep=90)  # 0.18 s under gravity: the peg settles in the pads
-        # Kept as is, the servo's small sag under the peg's weight included: a reset adds the
-        # start offset to the base, the peg and the base targets, so it starts in equilibrium.
+        mujoco.mj_step(m, d, nstep=40)  # 0.08 s under gravity: the peg settles in the pads
+        # A reset adds the start offset to the base, the peg and the base targets, so every
+        # episode starts from this equilibrium.
         return GraspState(d.qpos.copy(), d.qvel.copy(), d.ctrl.copy(), d.qacc_warmstart.copy())
 
     def _driver_angle_for_gap(self, half_gap: float) -> float:

@@ -38,6 +38,7 @@ HANDLES: dict[str, tuple[str, float]] = {
 PEG_HEIGHT, HANDLE_HEIGHT, WALL_HEIGHT = 0.030, 0.030, 0.026
 PAD_WIDTH, PAD_HEIGHT = 0.022, 0.0375  # the fingertip face of the 2F-85, as the release's pads
 PAD_HALF_THICKNESS = 0.003175
+BASE_KP = 100.0  # position servo gain of the base slides (N/m), as the release
 SENSOR_STANDOFF = 0.04  # the touch site sits 4 cm behind the pad face, looking at it
 BASE_HEIGHT = 0.3
 FINGERS = ("right", "left")
@@ -181,7 +182,7 @@ def _add_base(spec: mujoco.MjSpec, gripper: mujoco.MjSpec, ranges: np.ndarray) -
     for axis_name, (lo, hi) in zip("xyz", ranges):
         spec.add_actuator(
             name=f"act_{axis_name}", target=f"slide_{axis_name}", trntype=mujoco.mjtTrn.mjTRN_JOINT,
-            gainprm=[100.0] + [0] * 9, biasprm=[0, -100.0, 0] + [0] * 7,
+            gainprm=[BASE_KP] + [0] * 9, biasprm=[0, -BASE_KP, 0] + [0] * 7,
             biastype=mujoco.mjtBias.mjBIAS_AFFINE, ctrlrange=[lo, hi], ctrllimited=True,
         )
     # Fixed gripping command: a stiff position servo on the driver, clamped in force so the
