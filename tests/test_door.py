@@ -226,9 +226,13 @@ def test_scripted_policy_opens_the_door(touch_env):
 
 
 def test_train_condition_is_fixed(touch_env):
+    yaws = []
     for seed in (0, 1):
         touch_env.reset(seed=seed)
         np.testing.assert_allclose(door_xy(touch_env), TRAIN_DOOR_XY, atol=1e-12)
+        yaws.append(touch_env.sim_env.door_pose[2])
+    # The release's training yaw ~ U[-pi/2 - 0.25, -pi/2], kept as the default.
+    assert all(-np.pi / 2 - 0.25 <= y <= -np.pi / 2 for y in yaws) and yaws[0] != yaws[1]
     assert hinge_params(touch_env) == pytest.approx(
         {"hinge_damping": 1.0, "hinge_friction": 1.0, "latch_damping": 0.0, "latch_friction": 0.1}
     )

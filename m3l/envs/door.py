@@ -42,9 +42,9 @@ Conditions
     release also used (it disabled robosuite's override to friction 0 / damping 0.1; we do the same).
 
 Differences from the release worth knowing
-    * Door yaw: the release drew it from U[-pi/2 - 0.25, -pi/2] in both conditions although the paper
-      calls the training door fixed; here it is fixed at the middle of that range unless
-      ``randomize_yaw=True``.
+    * Door yaw: the release draws it from U[-pi/2 - 0.25, -pi/2] in both conditions although the
+      paper calls the training door fixed. The release's behaviour is the default
+      (``randomize_yaw=True``); ``randomize_yaw=False`` fixes it at the middle of that range.
     * Rendering: one 64 x 64 offscreen buffer without multisampling and without floor reflections.
       On this machine's llvmpipe both dominate frame time (95 ms -> 29 ms per frame) while the
       floor's reflectance is 0.01, so the picture barely changes; the image statistics do differ
@@ -333,7 +333,7 @@ class DoorEnv(gym.Env):
         pad_resolution: int = 32,
         render_size: int = 64,
         seed: int | None = None,
-        randomize_yaw: bool = False,
+        randomize_yaw: bool = True,
         tactile_pads: bool = True,
         render_mode: str | None = None,
         camera: str = "agentview",
