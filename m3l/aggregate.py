@@ -8,12 +8,13 @@ the last 4 checkpoints x 25 episodes), and only then are seeds averaged, with th
 over seeds. Seeds are the independent replicates; episodes of one seed are not, so pooling them
 flat would both weight seeds unequally (a seed with more rows counts more) and understate the
 error. The robust statistics follow rliable's conventions (IQM, stratified-bootstrap CIs,
-probability of improvement) with seeds as the runs.
-
-rliable itself is not a dependency: rliable 1.2.0 needs ``arch<8``, whose import breaks under
-pandas 3 (``pandas.util._decorators.deprecate_kwarg`` changed signature), and ``arch`` 8 no longer
-accepts the ``random_state`` argument rliable passes. The few estimators we need are written here
-with numpy/scipy, following rliable's definitions.
+probability of improvement) with seeds as the runs, computed with rliable itself
+(``rliable.library.get_interval_estimates`` over ``rliable.metrics.aggregate_iqm`` and
+``rliable.metrics.probability_of_improvement``; pandas is pinned below 3 so that rliable's
+``arch`` dependency imports). rliable needs a runs x tasks matrix per algorithm; probability of
+improvement over tasks with different seed counts (a ragged grid, e.g. a crashed seed) falls
+back to :func:`probability_of_improvement_numpy`, the same definition in numpy. rliable draws
+its bootstrap indices from numpy's global RNG; each call seeds it from ``seed`` and restores it.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 
@@ -51,6 +53,8 @@ EVAL_METRICS: tuple[str, ...] = ("success", "return", "length")
 RUN_ID_COLUMNS: tuple[str, ...] = ("task", "method", "seed")
 TRAIN_LOG_COLUMNS: tuple[str, ...] = ("env_steps", "ep_return_mean", "success_rate")
 CURVE_METRICS: tuple[str, ...] = ("success_rate", "ep_return_mean")
+# Column names of m3l.train's train_log.csv that mean the same as ours.
+TRAIN_LOG_ALIASES: dict[str, str] = {"episode_return": "ep_return_mean"}
 # Files in a run directory that may carry its identity (task, method, seed, frame_stack).
 RUN_META_FILES: tuple[str, ...] = ("run.json", "spec.json", "config.json")
 
@@ -154,6 +158,7 @@ def load_train_logs(
 
 def _read_train_log(path: Path, explicit: dict) -> pd.DataFrame:
     df = _read_csv(path)
+    df = df.rename(columns={k: v for k, v in TRAIN_LOG_ALIASES.items() if v not in df})
     _require_columns(df, TRAIN_LOG_COLUMNS, path)
     ident = {**_identity_from_columns(df, path), **_identity_from_meta(path.parent), **explicit}
     missing = [k for k in RUN_ID_COLUMNS if k not in ident]
@@ -287,6 +292,7 @@ def _write_csv(df: pd.DataFrame, path: Path) -> Path:
     try:
         with os.fdopen(fd, "w", newline="") as fh:
             df.to_csv(fh, index=False)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files; results are for everyone to read
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -319,23 +325,48 @@ def iqm(scores: np.ndarray, axis: int | None = None) -> np.ndarray:
     return stats.trim_mean(scores, proportiontocut=0.25, axis=axis)
 
 
+def _rliable_interval(scores: dict, func: Callable, reps: int, confidence: float,
+                      rng: np.random.Generator) -> tuple[float, float, float]:
+    """One rliable stratified-bootstrap estimate: (point, low, high) of the only key."""
+    from rliable import library  # noqa: PLC0415 (import costs seconds; only the report needs it)
+
+    seed = int(rng.integers(0, 2**32 - 1))
+    # rliable's StratifiedBootstrap draws its indices from numpy's *global* RNG and ignores
+    # random_state, so the global state is seeded for the call and restored afterwards.
+    saved = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():  # arch: "random_state is deprecated" (rliable passes it)
+            warnings.simplefilter("ignore", FutureWarning)
+            point, interval = library.get_interval_estimates(
+                scores, func, reps=reps, confidence_interval_size=confidence,
+                random_state=np.random.RandomState(seed))
+    finally:
+        np.random.set_state(saved)
+    (key,) = scores
+    low, high = np.asarray(interval[key], dtype=float).reshape(-1)[:2]
+    return float(np.asarray(point[key]).reshape(-1)[0]), float(low), float(high)
+
+
 def bootstrap_ci(scores: np.ndarray, statistic: Callable[..., np.ndarray] = iqm, *,
                  reps: int = 2000, confidence: float = 0.95,
                  rng: np.random.Generator | None = None) -> tuple[float, float, float]:
-    """Point estimate and percentile bootstrap CI of ``statistic`` over runs (seeds).
+    """Point estimate and rliable percentile (stratified) bootstrap CI over runs (seeds).
 
-    With one task per estimate, rliable's stratified bootstrap reduces to resampling the seeds
-    of that task with replacement.
+    ``statistic`` is applied to the (runs x 1 task) score matrix, as rliable's aggregate
+    functions are; with one task the stratified bootstrap resamples that task's seeds.
+    ``iqm`` and the mean are computed with ``rliable.metrics.aggregate_iqm`` / ``aggregate_mean``.
     """
-    scores = np.asarray(scores, dtype=float)
+    from rliable import metrics  # noqa: PLC0415
+
+    scores = np.asarray(scores, dtype=float).reshape(-1)
     if scores.size == 0:
         return (np.nan, np.nan, np.nan)
     rng = rng if rng is not None else np.random.default_rng(0)
-    idx = rng.integers(0, scores.size, size=(reps, scores.size))
-    boot = statistic(scores[idx], axis=1)
-    alpha = (1 - confidence) / 2
-    low, high = np.quantile(boot, [alpha, 1 - alpha])
-    return float(statistic(scores)), float(low), float(high)
+    known = {iqm: metrics.aggregate_iqm, _mean: metrics.aggregate_mean}
+    func = known.get(statistic) or (lambda m: statistic(m.reshape(-1)))
+    return _rliable_interval({"x": scores[:, None]}, lambda m: np.array([func(m)]), reps,
+                             confidence, rng)
 
 
 def _mean(x: np.ndarray, axis: int | None = None) -> np.ndarray:
@@ -346,17 +377,33 @@ def probability_of_improvement(x_by_task: Sequence[np.ndarray], y_by_task: Seque
                                *, reps: int = 2000, confidence: float = 0.95,
                                rng: np.random.Generator | None = None
                                ) -> tuple[float, float, float]:
-    """P(X > Y) averaged over tasks, with a stratified independent bootstrap CI.
+    """P(X > Y) averaged over tasks, with a stratified bootstrap CI (rliable).
 
     Per task this is the Mann-Whitney statistic over all seed pairs (ties count one half);
-    tasks weigh equally. Each bootstrap replicate resamples X's and Y's seeds independently
-    within every task, as rliable does for probability of improvement.
+    tasks weigh equally. When every task has the same number of seeds for X (and for Y),
+    rliable's ``probability_of_improvement`` and ``get_interval_estimates`` do the work; a
+    ragged grid falls back to :func:`probability_of_improvement_numpy` (same definitions).
     """
     pairs = [(np.asarray(x, float), np.asarray(y, float)) for x, y in zip(x_by_task, y_by_task)]
     pairs = [(x, y) for x, y in pairs if x.size and y.size]
     if not pairs:
         return (np.nan, np.nan, np.nan)
     rng = rng if rng is not None else np.random.default_rng(0)
+    if len({x.size for x, _ in pairs}) > 1 or len({y.size for _, y in pairs}) > 1:
+        return probability_of_improvement_numpy(pairs, reps=reps, confidence=confidence, rng=rng)
+    from rliable import metrics  # noqa: PLC0415
+
+    x = np.stack([x for x, _ in pairs], axis=1)  # runs x tasks
+    y = np.stack([y for _, y in pairs], axis=1)
+    return _rliable_interval({"x,y": [x, y]}, metrics.probability_of_improvement, reps,
+                             confidence, rng)
+
+
+def probability_of_improvement_numpy(pairs: Sequence[tuple[np.ndarray, np.ndarray]], *,
+                                     reps: int, confidence: float,
+                                     rng: np.random.Generator) -> tuple[float, float, float]:
+    """rliable's definition for tasks with unequal seed counts, which its matrices cannot hold:
+    each replicate resamples X's and Y's seeds independently within every task."""
     point = np.mean([_poi(x[None], y[None])[0] for x, y in pairs])
     boot = np.mean([_poi(x[rng.integers(0, x.size, (reps, x.size))],
                          y[rng.integers(0, y.size, (reps, y.size))]) for x, y in pairs], axis=0)

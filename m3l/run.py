@@ -3,14 +3,22 @@
 Rerunning the same command is always safe: finished runs (``done.json``) are skipped, unfinished
 ones resume from their newest valid checkpoint, and a run directory bound to another config is
 refused before anything is trained.
+
+``--stage eval`` evaluates the (selected) runs instead (:mod:`m3l.evaluate`: the last
+``eval.checkpoints`` checkpoints x ``eval.episodes`` episodes per condition -> ``eval.csv`` and
+``eval.json`` in each run directory); ``--stage all`` trains, then evaluates.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
+from m3l.cost import add_cost_arguments, format_estimate, parse_overrides
+from m3l.evaluate import EvalError, evaluate_spec
+from m3l.launch import RunLockedError, add_launcher_arguments, launch, run_lock
 from m3l.spec import RunConfig, SpecError, load_spec
 from m3l.train import ConfigMismatchError, is_done, prepare_run_dir, train_run
 
@@ -32,31 +40,71 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dry-run", action="store_true", help="list the runs and their directories")
     parser.add_argument("--results-root", type=Path, default=Path("results"))
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--archive-stale", action="store_true",
+                        help="move a run directory bound to another config aside (<dir>.stale-<time>) and "
+                             "train afresh, instead of refusing (the Snakefile uses this: its params "
+                             "trigger has already decided that the run must be redone)")
+    add_launcher_arguments(parser)
+    add_cost_arguments(parser)
+    parser.add_argument("--stage", choices=("train", "eval", "all"), default="train",
+                        help="train (default), eval (evaluate trained runs), or all (train, then eval)")
+    parser.add_argument("--skip-evaluated", action="store_true",
+                        help="eval: skip runs whose eval.json matches the current config and eval block")
     args = parser.parse_args(argv)
     try:
-        runs = select(load_spec(args.spec).runs(), args.run)
-    except SpecError as err:
+        spec = load_spec(args.spec)
+        runs = select(spec.runs(), args.run)
+        overrides = parse_overrides(args.throughput)
+    except (SpecError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if args.dry_run:
         for cfg in runs:
             state = "done" if is_done(cfg.run_dir(args.results_root)) else "todo"
             print(f"{cfg.run_id}\t{cfg.run_dir(args.results_root)}\t{state}")
+        done = {cfg.run_id for cfg in runs if is_done(cfg.run_dir(args.results_root))}
+        print(format_estimate(runs, spec.slurm, overrides, done), file=sys.stderr)
         return 0
+    if args.stage == "eval":
+        return _evaluate(spec, runs, args)
     try:  # refuse every mismatching directory before spending hours on the first runs
         for cfg in runs:
-            if cfg.run_dir(args.results_root).exists():
-                prepare_run_dir(cfg, cfg.run_dir(args.results_root))
+            run_dir = cfg.run_dir(args.results_root)
+            if run_dir.exists():
+                try:
+                    prepare_run_dir(cfg, run_dir)
+                except ConfigMismatchError:
+                    if not args.archive_stale:
+                        raise
+                    stale = run_dir.with_name(f"{run_dir.name}.stale-{time.strftime('%Y%m%d-%H%M%S')}")
+                    run_dir.rename(stale)
+                    print(f"{cfg.run_id}: config changed, old run moved to {stale}", file=sys.stderr)
     except ConfigMismatchError as err:
         print(f"error: {err}", file=sys.stderr)
         return 3
+    if args.launcher == "slurm":
+        return launch(runs, spec, args)
     for i, cfg in enumerate(runs, 1):
         run_dir = cfg.run_dir(args.results_root)
         if is_done(run_dir):
             print(f"[{i}/{len(runs)}] {cfg.run_id}: done, skipped", file=sys.stderr)
             continue
         print(f"[{i}/{len(runs)}] {cfg.run_id} -> {run_dir}", file=sys.stderr)
-        train_run(cfg, run_dir, progress=not args.no_progress)
+        try:  # one trainer per run dir: a second process would duplicate every log row
+            with run_lock(run_dir):
+                train_run(cfg, run_dir, progress=not args.no_progress)
+        except RunLockedError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 4
+    return _evaluate(spec, runs, args) if args.stage == "all" else 0
+
+
+def _evaluate(spec, runs: list[RunConfig], args: argparse.Namespace) -> int:
+    try:
+        evaluate_spec(spec, runs, args.results_root, skip_existing=args.skip_evaluated)
+    except EvalError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 4
     return 0
 
 

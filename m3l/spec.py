@@ -7,7 +7,19 @@ sub-models of :class:`Spec` (a later ``eval:`` / ``slurm:`` block) and never ent
 
 Precedence, lowest first: schema defaults < built-in per-task defaults (door's 4800-step rollout,
 hand's n = 16 representation steps) < the spec's ``train``/``model``/``env`` keys it sets
-explicitly < the spec's ``task_overrides[task]``.
+explicitly < the spec's ``task_overrides[task]`` < the run's ``variants[name]``.
+
+``variants`` adds a swept axis to the grid (the frame-stack ablation: ``k1: {train:
+{frame_stack: 1}}``): every task x method x variant x seed is a run, in
+``results/<experiment>/<task>/<method>/<variant>/seed<k>``. Without variants nothing changes
+(run ids, directories and config hashes are those of a variant-free spec).
+
+``include: base.yaml`` (or a list) merges other spec files under this one, paths relative to the
+including file: mappings merge key by key, everything else (lists included) is replaced, and
+``null`` resets a key to its default.
+
+The ``eval:`` block (:class:`m3l.evaluate.EvalConfig`) and the ``report:`` block
+(:class:`m3l.report.ReportConfig`) configure evaluation and the report step.
 """
 
 from __future__ import annotations
@@ -23,7 +35,10 @@ import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from m3l.envfactory import TASK_TABLE
+from m3l.evaluate import EvalConfig
+from m3l.launch import SlurmConfig
 from m3l.methods import METHODS
+from m3l.report import ReportConfig
 
 
 def _integral(value: Any) -> Any:
@@ -144,16 +159,19 @@ class RunConfig(Strict):
     train: TrainConfig
     model: ModelConfig
     env: EnvConfig
+    variant: str | None = None
 
     @property
     def run_id(self) -> str:
-        return f"{self.task}/{self.method}/seed{self.seed}"
+        middle = f"{self.variant}/" if self.variant else ""
+        return f"{self.task}/{self.method}/{middle}seed{self.seed}"
 
     def run_dir(self, results_root: str | Path = "results") -> Path:
-        return Path(results_root) / self.experiment / self.task / self.method / f"seed{self.seed}"
+        return Path(results_root) / self.experiment / self.run_id
 
     def to_dict(self) -> dict[str, Any]:
-        return self.model_dump(mode="json")
+        # A variant-free run dumps (and hashes) exactly as before variants existed.
+        return self.model_dump(mode="json", exclude={"variant"} if self.variant is None else None)
 
     def config_hash(self) -> str:
         return config_hash(self.to_dict())
@@ -173,6 +191,13 @@ class Spec(Strict):
     model: ModelConfig = Field(default_factory=ModelConfig)
     env: EnvConfig = Field(default_factory=EnvConfig)
     task_overrides: dict[str, TaskOverride] = Field(default_factory=dict)
+    # Where the runs train (resources of one SLURM job); never part of RunConfig.
+    slurm: SlurmConfig = Field(default_factory=SlurmConfig)
+
+    variants: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")], TaskOverride] = Field(
+        default_factory=dict, description="a swept axis: name -> train/model/env overrides")
+    eval: EvalConfig = Field(default_factory=EvalConfig)
+    report: ReportConfig = Field(default_factory=ReportConfig)
 
     @model_validator(mode="after")
     def _check(self) -> Spec:
@@ -188,9 +213,17 @@ class Spec(Strict):
             raise ValueError("give either seeds or n_seeds, not both")
         if self.seeds is not None and len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"seeds: duplicate entries in {self.seeds}")
+        for name in self.variants:
+            if name.startswith("seed"):
+                raise ValueError(f"variants: name {name!r} may not start with 'seed' (run directories end in seed<k>)")
         for task in self.tasks:  # resolve now so that a bad override fails at load, not mid-sweep
-            self.resolve(task, self.methods[0], self.seed_list[0])
+            for variant in self.variant_list:
+                self.resolve(task, self.methods[0], self.seed_list[0], variant)
         return self
+
+    @property
+    def variant_list(self) -> list[str | None]:
+        return list(self.variants) or [None]
 
     @property
     def seed_list(self) -> list[int]:
@@ -198,8 +231,10 @@ class Spec(Strict):
             return list(self.seeds)
         return list(range(self.n_seeds or 1))
 
-    def resolve(self, task: str, method: str, seed: int) -> RunConfig:
+    def resolve(self, task: str, method: str, seed: int, variant: str | None = None) -> RunConfig:
         """The RunConfig of one run; errors name the offending spec field."""
+        if variant is not None and variant not in self.variants:
+            raise ValueError(f"unknown variant {variant!r}; this spec has {sorted(self.variants)}")
         sections: dict[str, dict[str, Any]] = {}
         for name, model in (("train", TrainConfig), ("model", ModelConfig), ("env", EnvConfig)):
             merged = copy.deepcopy(TASK_DEFAULTS.get(task, {}).get(name, {}))
@@ -207,15 +242,24 @@ class Spec(Strict):
             override = self.task_overrides.get(task)
             if override is not None:
                 merged.update(getattr(override, name))
+            varied = self.variants[variant] if variant is not None else None
+            if varied is not None:
+                merged.update(getattr(varied, name))
             try:
                 sections[name] = model.model_validate(merged).model_dump()
             except ValidationError as err:
-                where = f"task_overrides.{task}.{name}" if override and getattr(override, name) else name
+                where = name
+                if varied is not None and getattr(varied, name):
+                    where = f"variants.{variant}.{name}"
+                elif override and getattr(override, name):
+                    where = f"task_overrides.{task}.{name}"
                 raise ValueError(f"{where} (task {task}): {_messages(err, name)}") from None
-        return RunConfig(experiment=self.experiment, task=task, method=method, seed=seed, **sections)
+        return RunConfig(experiment=self.experiment, task=task, method=method, seed=seed, variant=variant,
+                         **sections)
 
     def runs(self) -> list[RunConfig]:
-        return [self.resolve(t, m, s) for t in self.tasks for m in self.methods for s in self.seed_list]
+        return [self.resolve(t, m, s, v) for t in self.tasks for m in self.methods for v in self.variant_list
+                for s in self.seed_list]
 
 
 def _messages(err: ValidationError, prefix: str) -> str:
@@ -266,8 +310,52 @@ def _messages_top(err: ValidationError) -> str:
     return "; ".join(parts)
 
 
+def _merge(base: Any, over: Any) -> Any:
+    """``over`` on top of ``base``: mappings merge recursively, anything else replaces."""
+    if isinstance(base, dict) and isinstance(over, dict):
+        out = dict(base)
+        for key, value in over.items():
+            out[key] = _merge(base[key], value) if key in base else value
+        return out
+    return over
+
+
+def _drop_nulls(data: Any) -> Any:
+    """``key: null`` in an including file means "back to the default": drop it after merging."""
+    if isinstance(data, dict):
+        return {k: _drop_nulls(v) for k, v in data.items() if v is not None}
+    return data
+
+
+def load_with_includes(path: str | Path, _chain: tuple[Path, ...] = ()) -> Any:
+    """The YAML at ``path`` with its ``include:`` files merged underneath (recursively)."""
+    path = Path(path)
+    if not path.is_file():
+        via = f" (included from {_chain[-1]})" if _chain else ""
+        raise SpecError(f"spec file {path} does not exist{via}")
+    if path.resolve() in _chain:
+        raise SpecError(f"{path}: include cycle {' -> '.join(map(str, (*_chain, path.resolve())))}")
+    try:
+        data = load_yaml(path)
+    except yaml.YAMLError as err:
+        raise SpecError(f"{path}: not valid YAML: {err}") from None
+    if not isinstance(data, dict) or "include" not in data:
+        return data
+    includes = data.pop("include")
+    includes = [includes] if isinstance(includes, str) else includes
+    if not isinstance(includes, list) or not all(isinstance(i, str) for i in includes):
+        raise SpecError(f"{path}: include must be a file name or a list of them, got {includes!r}")
+    merged: Any = {}
+    for name in includes:
+        base = load_with_includes(path.parent / name, (*_chain, path.resolve()))
+        if not isinstance(base, dict):
+            raise SpecError(f"{path.parent / name}: an included spec must be a mapping")
+        merged = _merge(merged, base)
+    return _merge(merged, data)
+
+
 def load_spec(path: str | Path) -> Spec:
-    return parse_spec(load_yaml(path), str(path))
+    return parse_spec(_drop_nulls(load_with_includes(path)), str(path))
 
 
 def diff_configs(old: Any, new: Any, prefix: str = "") -> list[str]:

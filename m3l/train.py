@@ -17,6 +17,7 @@ import math
 import os
 import random
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +47,10 @@ LOG_COLUMNS = [
     "rec_image", "rec_tactile", "pg_loss", "value_loss", "entropy_loss", "approx_kl", "clip_fraction",
     "explained_variance", "std", "fps", "rollout_fps", "update_seconds", "wall_time",
 ]
+
+
+class TrainingInterrupted(RuntimeError):
+    """``stop()`` asked to stop (SLURM's time-limit signal): a checkpoint of this step was saved."""
 
 
 class ConfigMismatchError(RuntimeError):
@@ -188,8 +193,14 @@ def _mean(values: Any) -> float:
     return float(np.mean(values)) if values else math.nan
 
 
-def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True) -> dict[str, Any]:
-    """Train (or resume, or skip if finished) one run into ``run_dir``; returns done.json's content."""
+def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
+              stop: Callable[[], bool] | None = None) -> dict[str, Any]:
+    """Train (or resume, or skip if finished) one run into ``run_dir``; returns done.json's content.
+
+    ``stop`` is polled after every update (the only point where the learning state is complete):
+    when it returns True the run checkpoints there and raises :class:`TrainingInterrupted`, so a
+    job that SLURM is about to end loses no finished iteration (m3l.launch.TrainJob uses it).
+    """
     run_dir = prepare_run_dir(cfg, run_dir)
     if is_done(run_dir):
         return json.loads((run_dir / "done.json").read_text())
@@ -252,6 +263,14 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True) -> dic
                     save_checkpoint(checkpoint_path(run_dir, model.num_timesteps), _capture(model, env, cfg, iteration))
                     last_ckpt = model.num_timesteps
                 bar.update(steps)
+                if stop is not None and not finished and stop():
+                    if last_ckpt != model.num_timesteps:
+                        save_checkpoint(checkpoint_path(run_dir, model.num_timesteps),
+                                        _capture(model, env, cfg, iteration))
+                        last_ckpt = model.num_timesteps
+                    bar.close()
+                    raise TrainingInterrupted(f"{cfg.run_id}: stopped on request at {model.num_timesteps} "
+                                              "env steps, checkpoint saved")
                 bar.set_postfix(ret=f"{_mean(ep['r'] for ep in model.ep_info_buffer):.3g}",
                                 fps=f"{steps / (t2 - t0):.1f}")
         bar.close()

@@ -1,0 +1,191 @@
+# The experiment DAG: train -> evaluate -> aggregate -> claims / figures.
+#
+#   snakemake --cores 2 --config spec=experiments/smoke.yaml all     # every figure (the default spec)
+#   snakemake --cores 2 --config spec=experiments/paper.yaml all     # the paper (needs GPUs / a cluster)
+#   snakemake --cores 2 figures/generalization.pdf                   # one figure and what it needs
+#
+# Config keys (all optional):
+#   spec          the experiment spec (default experiments/smoke.yaml). Its report.frame_stack_spec
+#                 (experiments/framestack.yaml for the paper, smoke_framestack.yaml for the smoke)
+#                 is pulled in too: frame_stack.pdf and claim (e) are drawn from its runs.
+#   results_root  where run directories live (default results/ -> results/<experiment>/...)
+#   figures_dir   where the PDFs go (default: the spec's report.figures_dir, i.e. figures/)
+#   launcher      how to start a Python module (default "<this interpreter> -m"; tests add fake
+#                 tasks with "python tests/with_fakes.py")
+#   preload       a Python file executed before the spec is read (tests: registers fake tasks)
+#
+# Reliability (ECOSYSTEM, Snakemake traps):
+# * A train job declares only its run's done.json, which m3l.train writes atomically after the
+#   last checkpoint. Checkpoints and train_log.csv live beside it, undeclared, so Snakemake never
+#   deletes them: an interrupted job leaves no done.json, and rerunning the DAG (with
+#   --rerun-incomplete on clusters) resumes from the newest valid checkpoint.
+# * The spec file is NOT an input of any job (its mtime would rerun everything). Each job gets
+#   the hash of exactly what it depends on through params: train the run's resolved config,
+#   evaluate that plus the eval block, aggregate/figures the report block. Snakemake's params
+#   rerun trigger then reruns only the jobs an edit affects. A train job whose config changed
+#   moves the old run directory aside (<dir>.stale-<time>, m3l.run --archive-stale) and starts
+#   afresh; it never mixes two configs in one run.
+import os
+import re
+import runpy
+import sys
+from pathlib import Path
+
+if config.get("preload"):
+    runpy.run_path(config["preload"])
+
+from m3l import report as rp
+from m3l.evaluate import spec_eval_config
+from m3l.spec import load_spec
+
+
+def _spec_path(value):
+    path = Path(value)
+    if not path.is_absolute() and not path.exists():
+        path = Path(workflow.basedir) / path
+    if not path.is_file():
+        raise ValueError(f"config spec={value}: no such spec file")
+    return path.resolve()
+
+
+SPEC_PATH = _spec_path(config.get("spec", "experiments/smoke.yaml"))
+ROOT = str(config.get("results_root", "results")).rstrip("/")
+LAUNCH = config.get("launcher", f"{sys.executable} -m")
+SPEC = load_spec(SPEC_PATH)
+FIG = str(config.get("figures_dir") or rp.report_config(SPEC).figures_dir).rstrip("/")
+MAIN = SPEC.experiment
+
+FS_PATH = rp.frame_stack_spec_path(SPEC, SPEC_PATH)
+SPECS = {MAIN: (SPEC_PATH, SPEC)}
+if FS_PATH is not None:
+    _fs = load_spec(FS_PATH)
+    if _fs.experiment in SPECS:
+        raise ValueError(f"{FS_PATH}: the frame-stack spec must use another experiment name than {MAIN}")
+    SPECS[_fs.experiment] = (FS_PATH, _fs)
+FS_EXP = list(SPECS)[-1]
+
+# run key "<experiment>/<task>/<method>/[<variant>/]seed<k>" -> (spec path, run config, eval hash)
+RUNS = {}
+for _exp, (_path, _spec) in SPECS.items():
+    _eval_hash = spec_eval_config(_spec).config_hash()
+    for _cfg in _spec.runs():
+        RUNS[os.path.relpath(_cfg.run_dir(ROOT), ROOT)] = (str(_path), _cfg, _eval_hash)
+
+FIGURES = rp.figure_names(SPEC)
+MAE_RUN = rp.mae_run(SPEC)
+
+
+def run_dirs(exp):
+    return [k for k, (_, cfg, _) in RUNS.items() if cfg.experiment == exp]
+
+
+def tables(exp):
+    return [f"{ROOT}/{exp}/{name}" for name in rp.TABLES]
+
+
+def figure_inputs(wildcards):
+    name = wildcards.name
+    if name == "generalization":
+        return [f"{ROOT}/{MAIN}/summary.csv"]
+    if name == "baselines":
+        return [f"{ROOT}/{MAIN}/curves.csv"]
+    if name == "frame_stack":
+        return [f"{ROOT}/{FS_EXP}/curves.csv"]
+    if name == "mae_reconstruction":
+        return [] if MAE_RUN is None else [str(MAE_RUN.run_dir(ROOT) / "done.json")]
+    return []  # env figures depend on code only
+
+
+wildcard_constraints:
+    run="|".join(re.escape(k) for k in RUNS),
+    exp="|".join(re.escape(e) for e in SPECS),
+    name="|".join(re.escape(n) for n in FIGURES),
+
+
+rule all:
+    input:
+        [f"{FIG}/{name}.pdf" for name in FIGURES],
+        f"{ROOT}/{MAIN}/claims.md",
+        [t for exp in SPECS for t in tables(exp)],
+
+
+rule train:
+    output:
+        f"{ROOT}/{{run}}/done.json",
+    params:
+        config_hash=lambda w: RUNS[w.run][1].config_hash(),
+        spec=lambda w: RUNS[w.run][0],
+        run_id=lambda w: RUNS[w.run][1].run_id,
+        launch=LAUNCH,
+        root=ROOT,
+    threads: 1
+    log:  # outside the run directory, which --archive-stale may move away mid-job
+        f"{ROOT}/logs/{{run}}/train.log",
+    shell:
+        "{params.launch} m3l.run {params.spec} --run {params.run_id} --results-root {params.root} "
+        "--no-progress --archive-stale > {log} 2>&1"
+
+
+rule evaluate:
+    input:
+        f"{ROOT}/{{run}}/done.json",
+    output:
+        f"{ROOT}/{{run}}/eval.csv",
+        f"{ROOT}/{{run}}/eval.json",
+    params:
+        config_hash=lambda w: RUNS[w.run][1].config_hash(),
+        eval_hash=lambda w: RUNS[w.run][2],
+        spec=lambda w: RUNS[w.run][0],
+        run_id=lambda w: RUNS[w.run][1].run_id,
+        launch=LAUNCH,
+        root=ROOT,
+    threads: 1
+    log:
+        f"{ROOT}/logs/{{run}}/eval.log",
+    shell:
+        "{params.launch} m3l.run {params.spec} --stage eval --run {params.run_id} "
+        "--results-root {params.root} > {log} 2>&1"
+
+
+rule aggregate:
+    input:
+        lambda w: [f"{ROOT}/{r}/eval.csv" for r in run_dirs(w.exp)],
+    output:
+        [f"{ROOT}/{{exp}}/{name}" for name in rp.TABLES],
+    params:
+        spec=lambda w: SPECS[w.exp][0],
+        report_hash=lambda w: rp.report_config(SPECS[w.exp][1]).config_hash(),
+        launch=LAUNCH,
+        root=ROOT,
+    shell:
+        "{params.launch} m3l.report {params.spec} --stage aggregate --results-root {params.root}"
+
+
+rule claims:
+    input:
+        tables(MAIN),
+        tables(FS_EXP),
+    output:
+        f"{ROOT}/{MAIN}/claims.md",
+    params:
+        spec=str(SPEC_PATH),
+        launch=LAUNCH,
+        root=ROOT,
+    shell:
+        "{params.launch} m3l.report {params.spec} --stage claims --results-root {params.root}"
+
+
+rule figure:
+    input:
+        figure_inputs,
+    output:
+        f"{FIG}/{{name}}.pdf",
+    params:
+        spec=str(SPEC_PATH),
+        report_hash=rp.report_config(SPEC).config_hash(),
+        launch=LAUNCH,
+        root=ROOT,
+        fig=FIG,
+    shell:
+        "{params.launch} m3l.report {params.spec} --stage figures --figure {wildcards.name} "
+        "--results-root {params.root} --figures-dir {params.fig}"

@@ -1,0 +1,305 @@
+"""Post-training evaluation: the paper's protocol (section 6.2), one row per episode.
+
+    python -m m3l.run SPEC --stage eval [--run task/method/seedK]   (the documented command)
+    python -m m3l.evaluate SPEC [--run ...]                          (the same, standalone)
+
+For every run of the spec: the last ``eval.checkpoints`` checkpoints (paper: 4, spaced 1e5 env
+steps) x ``eval.episodes`` episodes (paper: 25) in every condition of ``eval.conditions`` (the
+task's test condition, the generalization setting of Fig. 5, and its train condition), with
+deterministic actions unless ``eval.deterministic`` is false (the paper does not say; the
+choice is recorded in every row and in the provenance record).
+
+Episodes are seeded by (eval.seed, run seed, condition, episode index) only, so every method and
+every checkpoint of a seed faces the very same initial states (common random numbers): method
+differences are not confounded with easier draws. Rewards are the env's raw rewards: the
+evaluation env has no VecNormalize, as in the release's EvalCallback.
+
+Outputs, written atomically into the run directory:
+
+* ``eval.csv``: task, method, seed, checkpoint_step, condition, episode, return, success, length,
+  plus frame_stack, deterministic and episode_seed;
+* ``eval.json``: provenance: git commit and dirty flag, package versions, the spec hash, the
+  run's resolved-config hash, the evaluation settings and the sha256 of every checkpoint used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import hashlib
+import importlib.metadata
+import io
+import json
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator
+
+if TYPE_CHECKING:  # spec imports this module for EvalConfig; import it lazily at run time
+    from m3l.spec import RunConfig, Spec
+
+CONDITIONS = ("test", "train")
+EVAL_FILE, PROVENANCE_FILE = "eval.csv", "eval.json"
+COLUMNS = ["task", "method", "seed", "checkpoint_step", "condition", "episode", "return", "success",
+           "length", "frame_stack", "deterministic", "episode_seed"]
+PACKAGES = ("m3l", "torch", "numpy", "mujoco", "gymnasium", "stable-baselines3", "robosuite",
+            "gymnasium-robotics", "pandas", "pydantic")
+
+
+def _integral(value: Any) -> Any:
+    return int(value) if isinstance(value, float) and value.is_integer() else value
+
+
+_PosInt = Annotated[int, BeforeValidator(_integral), Field(gt=0)]
+_NonNegInt = Annotated[int, BeforeValidator(_integral), Field(ge=0)]
+
+
+class EvalConfig(BaseModel):
+    """The spec's ``eval:`` block. It never enters a run's resolved config (changing it reruns
+    evaluation, not training); its own hash is the evaluation jobs' rerun trigger."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    checkpoints: _PosInt = Field(4, description="evaluate the last N checkpoints of each run")
+    episodes: _PosInt = Field(25, description="episodes per checkpoint and condition")
+    conditions: list[Literal["test", "train"]] = Field(default_factory=lambda: ["test", "train"])
+    deterministic: bool = Field(True, description="mean action (True) or sampled actions")
+    seed: _NonNegInt = Field(100_000, description="base of the episode seeds")
+    device: str = "cpu"
+    require_done: bool = Field(True, description="refuse runs whose training has not finished")
+
+    @field_validator("conditions")
+    @classmethod
+    def _unique(cls, value: list[str]) -> list[str]:
+        if not value or len(set(value)) != len(value):
+            raise ValueError(f"eval.conditions must be non-empty without duplicates, got {value}")
+        return value
+
+    def config_hash(self) -> str:
+        return hashlib.sha256(json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()[:16]
+
+
+class EvalError(RuntimeError):
+    """A run that cannot be evaluated; the message names the run and what is missing."""
+
+
+# --- pieces -----------------------------------------------------------------------------------------
+
+def select_checkpoints(run_id: str, run_dir: str | Path, n: int, require_done: bool = True) -> list[Path]:
+    """The last ``n`` checkpoints of a run (fewer if it has fewer), oldest first."""
+    from m3l.checkpoint import list_checkpoints  # noqa: PLC0415
+
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise EvalError(f"run {run_id}: no run directory {run_dir} (train it first: "
+                        f"python -m m3l.run SPEC --run {run_id})")
+    found = list_checkpoints(run_dir)
+    if not found:
+        raise EvalError(f"run {run_id}: no checkpoints in {run_dir / 'checkpoints'} (train it first: "
+                        f"python -m m3l.run SPEC --run {run_id})")
+    if require_done and not (run_dir / "done.json").exists():
+        raise EvalError(f"run {run_id}: training has not finished ({run_dir / 'done.json'} is missing; "
+                        f"newest checkpoint {found[-1].name}); resume it with python -m m3l.run SPEC "
+                        f"--run {run_id}, or set eval.require_done: false")
+    return found[-n:]
+
+
+def episode_seed(base: int, run_seed: int, condition: str, episode: int) -> int:
+    """The reset seed of one evaluation episode; independent of method and checkpoint."""
+    return int(np.random.SeedSequence([base, run_seed, CONDITIONS.index(condition), episode])
+               .generate_state(1)[0])
+
+
+def sha256_file(path: str | Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def git_state(cwd: str | Path | None = None) -> dict[str, Any]:
+    """Commit and dirty flag (tracked files only) of the repository holding the m3l package."""
+    import m3l  # noqa: PLC0415
+
+    where = Path(cwd) if cwd else Path(m3l.__file__).resolve().parents[1]
+
+    def git(*args: str) -> str | None:
+        try:
+            return subprocess.run(["git", "-C", str(where), *args], capture_output=True, text=True,
+                                  check=True, timeout=30).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return None
+
+    commit = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {"commit": commit, "dirty": None if status is None else bool(status),
+            "dirty_files": None if not status else [line[3:] for line in status.splitlines()][:50]}
+
+
+def package_versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def spec_hash(spec: Spec) -> str:
+    from m3l.spec import config_hash  # noqa: PLC0415
+
+    return config_hash(spec.model_dump(mode="json"))
+
+
+def run_episode(policy: Any, env: Any, seed: int, deterministic: bool) -> tuple[float, bool, int]:
+    """(return, success at the last step, length) of one episode from ``reset(seed=seed)``."""
+    obs, info = env.reset(seed=seed)
+    total, length, done = 0.0, 0, False
+    while not done:
+        action, _ = policy.predict(obs, deterministic=deterministic)
+        obs, reward, terminated, truncated, info = env.step(action)
+        total += float(reward)
+        length += 1
+        done = terminated or truncated
+    return total, bool(info.get("is_success", False)), length
+
+
+# --- one run ----------------------------------------------------------------------------------------
+
+def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | None = None, *,
+                 spec_digest: str | None = None, log: Any = sys.stderr) -> Path:
+    """Evaluate one run into ``run_dir/eval.csv`` (+ ``eval.json``); returns the csv path."""
+    import torch as th  # noqa: PLC0415
+
+    from m3l.checkpoint import CheckpointError, atomic_write_json, atomic_write_text, load_policy  # noqa: PLC0415
+    from m3l.envfactory import make_env  # noqa: PLC0415
+
+    eval_cfg = eval_cfg or EvalConfig()
+    run_dir = Path(run_dir)
+    checkpoints = select_checkpoints(cfg.run_id, run_dir, eval_cfg.checkpoints, eval_cfg.require_done)
+    if cfg.train.torch_threads:
+        th.set_num_threads(cfg.train.torch_threads)
+    started = time.time()
+    rows: list[dict[str, Any]] = []
+    used: list[dict[str, Any]] = []
+    envs = {c: make_env(cfg.task, cfg, cfg.seed, c) for c in eval_cfg.conditions}
+    try:
+        for path in checkpoints:
+            try:
+                policy, stored = load_policy(path, eval_cfg.device)
+            except CheckpointError as err:
+                raise EvalError(f"run {cfg.run_id}: {err}") from err
+            if stored.config_hash() != cfg.config_hash():
+                raise EvalError(f"run {cfg.run_id}: {path} was trained with config {stored.config_hash()}, "
+                                f"the spec now resolves to {cfg.config_hash()}; retrain or restore the spec")
+            step = int(path.stem.split("_")[1])
+            used.append({"file": str(path.relative_to(run_dir)), "step": step, "sha256": sha256_file(path)})
+            for condition, env in envs.items():
+                t0 = time.time()
+                for episode in range(eval_cfg.episodes):
+                    seed = episode_seed(eval_cfg.seed, cfg.seed, condition, episode)
+                    with th.no_grad():
+                        ret, success, length = run_episode(policy, env, seed, eval_cfg.deterministic)
+                    rows.append({"task": cfg.task, "method": cfg.method, "seed": cfg.seed,
+                                 "checkpoint_step": step, "condition": condition, "episode": episode,
+                                 "return": ret, "success": success, "length": length,
+                                 "frame_stack": cfg.train.frame_stack,
+                                 "deterministic": eval_cfg.deterministic, "episode_seed": seed})
+                recent = rows[-eval_cfg.episodes:]
+                print(f"{cfg.run_id} step {step} {condition}: success "
+                      f"{np.mean([r['success'] for r in recent]):.2f}, return "
+                      f"{np.mean([r['return'] for r in recent]):.3g} ({time.time() - t0:.1f}s)", file=log)
+    finally:
+        for env in envs.values():
+            env.close()
+
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    provenance = {
+        "run_id": cfg.run_id, "task": cfg.task, "method": cfg.method, "seed": cfg.seed,
+        "experiment": cfg.experiment, "config_hash": cfg.config_hash(), "spec_hash": spec_digest,
+        "eval": eval_cfg.model_dump(mode="json"), "eval_hash": eval_cfg.config_hash(),
+        "checkpoints": used, "n_rows": len(rows), "git": git_state(), "packages": package_versions(),
+        "host": platform.node(), "seconds": round(time.time() - started, 2),
+        "finished_at": datetime.datetime.now(datetime.UTC).isoformat(),
+    }
+    out = run_dir / EVAL_FILE
+    atomic_write_text(out, buffer.getvalue())
+    atomic_write_json(run_dir / PROVENANCE_FILE, provenance)
+    return out
+
+
+# --- a spec -----------------------------------------------------------------------------------------
+
+def spec_eval_config(spec: Spec) -> EvalConfig:
+    return getattr(spec, "eval", None) or EvalConfig()
+
+
+def evaluate_spec(spec: Spec, runs: list[RunConfig], results_root: str | Path = "results",
+                  skip_existing: bool = False) -> list[Path]:
+    """Evaluate ``runs`` (of ``spec``) one after another; every failure is collected and
+    reported together at the end so that one missing run does not hide the others."""
+    eval_cfg, digest, written, errors = spec_eval_config(spec), spec_hash(spec), [], []
+    for i, cfg in enumerate(runs, 1):
+        run_dir = cfg.run_dir(results_root)
+        if skip_existing and _up_to_date(run_dir, cfg, eval_cfg):
+            print(f"[{i}/{len(runs)}] {cfg.run_id}: evaluated, skipped", file=sys.stderr)
+            continue
+        print(f"[{i}/{len(runs)}] evaluating {cfg.run_id}", file=sys.stderr)
+        try:
+            written.append(evaluate_run(cfg, run_dir, eval_cfg, spec_digest=digest))
+        except EvalError as err:
+            errors.append(str(err))
+    if errors:
+        raise EvalError("; ".join(errors))
+    return written
+
+
+def _up_to_date(run_dir: Path, cfg: RunConfig, eval_cfg: EvalConfig) -> bool:
+    prov = run_dir / PROVENANCE_FILE
+    if not (prov.exists() and (run_dir / EVAL_FILE).exists()):
+        return False
+    data = json.loads(prov.read_text())
+    return data.get("config_hash") == cfg.config_hash() and data.get("eval_hash") == eval_cfg.config_hash()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--skip-evaluated", action="store_true",
+                        help="skip runs whose eval.json matches the current config and eval block")
+
+
+def main(argv: list[str] | None = None) -> int:
+    from m3l.run import select  # noqa: PLC0415
+    from m3l.spec import SpecError, load_spec  # noqa: PLC0415
+
+    parser = argparse.ArgumentParser(prog="python -m m3l.evaluate", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("spec", type=Path)
+    parser.add_argument("--run", action="append", metavar="ID", help="task/method/seedK; repeatable")
+    parser.add_argument("--results-root", type=Path, default=Path("results"))
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        if not args.spec.is_file():
+            raise SpecError(f"spec file {args.spec} does not exist")
+        spec = load_spec(args.spec)
+        runs = select(spec.runs(), args.run)
+        evaluate_spec(spec, runs, args.results_root, args.skip_evaluated)
+    except (SpecError, EvalError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,462 @@
+"""Launchers: train a spec's runs here (``local``) or as a SLURM job array through submitit.
+
+Nothing here schedules anything itself: SLURM does, via submitit (``--launcher slurm``) or via
+Snakemake's SLURM executor plugin (``profiles/slurm``). What this module adds is what makes those
+engines safe for hours-long RL runs:
+
+* **Deterministic run directories.** A job is bound to ``RunConfig.run_dir`` and the training
+  function resumes from the newest valid checkpoint there, so a requeued, preempted or
+  double-spawned job (snakemake-executor-plugin-slurm #109) continues instead of restarting.
+* **One trainer per run directory.** :func:`run_lock` takes an exclusive ``flock`` on
+  ``<run_dir>/.train.lock``; a second process for the same run waits briefly and then fails
+  instead of appending a second copy of every log row.
+* **Checkpoint on signal.** submitit sends ``USR2`` ``signal_delay_s`` seconds before the time
+  limit (and on preemption). Its own handler would requeue at once, throwing away everything since
+  the last periodic checkpoint; :class:`TrainJob` defers the signal to the next point at which the
+  learning state is complete (between an update and the next rollout), saves a checkpoint there,
+  and only then lets submitit call :meth:`TrainJob.checkpoint` and requeue. If that point does not
+  come within the grace period (``signal_delay_s`` minus a margin), it requeues without one: the
+  periodic checkpoints are atomic, so the newest one is always a valid place to resume.
+* ``scontrol requeue`` and node failures kill the job (SIGTERM, then SIGKILL): SLURM requeues it
+  itself and submitit re-runs the pickled call, which resumes from the newest checkpoint.
+
+Integration points for ``m3l.run``: :func:`add_launcher_arguments` and :func:`launch`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import fcntl
+import inspect
+import os
+import shutil
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+
+if TYPE_CHECKING:  # m3l.spec imports SlurmConfig from here: no import of m3l.spec at load time
+    from m3l.spec import RunConfig, Spec
+
+
+def _integral(value: Any) -> Any:
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+_PosInt = Annotated[int, BeforeValidator(_integral), Field(gt=0)]
+_NonNegInt = Annotated[int, BeforeValidator(_integral), Field(ge=0)]
+
+
+class SlurmConfig(BaseModel):
+    """The spec's ``slurm:`` block: resources of one training job (one run).
+
+    Never part of RunConfig: where a run is trained does not change what it learns, so editing
+    these fields never invalidates a run directory.
+    """
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    partition: str | None = None
+    account: str | None = None
+    qos: str | None = None
+    gpus: _NonNegInt = Field(1, description="GPUs per run (the paper-size update needs one)")
+    cpus_per_task: _PosInt | None = Field(
+        None, description="None: train.n_envs + 2 (one core per env process, the learner, slack)")
+    mem_gb: float = Field(40.0, gt=0, description="paper size needs 26-29 GB host memory (ECOSYSTEM)")
+    time_min: _PosInt = Field(24 * 60, description="per allocation; longer runs requeue and resume")
+    signal_delay_s: _PosInt = Field(
+        300, description="USR2 this long before the limit; must cover one rollout + update + save")
+    max_requeues: _NonNegInt = Field(
+        30, description="timeouts a run may take before submitit gives up (preemptions do not count)")
+    array_parallelism: _PosInt = 256
+    extra: list[str] = Field(default_factory=list, description='sbatch flags, e.g. "--constraint=a100"')
+    setup: list[str] = Field(default_factory=list, description="shell lines run before the job")
+    env: dict[str, str] = Field(default_factory=dict, description="exported in the job")
+
+
+def cpus_for(cfg: RunConfig, slurm: SlurmConfig) -> int:
+    return slurm.cpus_per_task or cfg.train.n_envs + 2
+
+
+def parse_extra_flags(flags: Sequence[str]) -> dict[str, Any]:
+    """``["--qos=high", "--exclusive", "--gres gpu:a100:1"]`` -> submitit additional_parameters."""
+    out: dict[str, Any] = {}
+    for flag in flags:
+        if not flag.startswith("--"):
+            raise ValueError(f"slurm.extra: {flag!r} is not a long sbatch flag (--name[=value])")
+        body = flag[2:]
+        key, sep, value = body.partition("=")
+        if not sep:
+            key, sep, value = body.partition(" ")
+        out[key.strip()] = value.strip() if sep else True
+    return out
+
+
+def job_env(slurm: SlurmConfig) -> dict[str, str]:
+    """Environment of a training job: headless EGL, and the first visible GPU for rendering.
+
+    MUJOCO_EGL_DEVICE_ID indexes the devices the job can see; with SLURM's device cgroup (or
+    CUDA_VISIBLE_DEVICES) a one-GPU job sees its GPU as 0. Anything in ``slurm.env`` wins.
+    """
+    env = {"MUJOCO_GL": "egl"}
+    if slurm.gpus:
+        env["MUJOCO_EGL_DEVICE_ID"] = "0"
+    env.update(slurm.env)
+    return env
+
+
+def submitit_parameters(cfg: RunConfig, slurm: SlurmConfig, job_name: str) -> dict[str, Any]:
+    """``AutoExecutor.update_parameters`` keywords (slurm_ prefixed) for one run."""
+    params: dict[str, Any] = {
+        "slurm_job_name": job_name,
+        "slurm_time": slurm.time_min,
+        "slurm_cpus_per_task": cpus_for(cfg, slurm),
+        "slurm_mem": f"{round(slurm.mem_gb * 1024)}M",
+        "slurm_signal_delay_s": slurm.signal_delay_s,
+        "slurm_array_parallelism": slurm.array_parallelism,
+        "slurm_ntasks_per_node": 1,
+        "slurm_nodes": 1,
+    }
+    if slurm.gpus:
+        params["slurm_gpus_per_node"] = slurm.gpus
+    for key in ("partition", "account", "qos"):
+        if getattr(slurm, key):
+            params[f"slurm_{key}"] = getattr(slurm, key)
+    setup = [f"export {k}={_shell_quote(v)}" for k, v in job_env(slurm).items()] + list(slurm.setup)
+    params["slurm_setup"] = setup
+    extra = parse_extra_flags(slurm.extra)
+    if extra:
+        params["slurm_additional_parameters"] = extra
+    return params
+
+
+def _shell_quote(value: str) -> str:
+    import shlex
+
+    return shlex.quote(value)
+
+
+# --- one trainer per run directory ------------------------------------------------------------------
+
+class RunLockedError(RuntimeError):
+    """Another live process holds this run's lock (a double spawn); see :func:`run_lock`."""
+
+
+@contextlib.contextmanager
+def run_lock(run_dir: str | Path, wait_s: float = 0.0, poll_s: float = 2.0) -> Iterator[None]:
+    """Exclusive ``flock`` on ``<run_dir>/.train.lock`` for the lifetime of a trainer.
+
+    The kernel drops the lock when its holder dies, so a killed job never leaves a stale lock; a
+    duplicate job waits up to ``wait_s`` and then raises :class:`RunLockedError` rather than
+    training the same run twice into the same files.
+    """
+    path = Path(run_dir) / ".train.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        deadline = time.monotonic() + wait_s
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    holder = Path(path).read_text().strip() or "unknown"
+                    raise RunLockedError(f"{run_dir} is being trained by another process ({holder})") from None
+                time.sleep(poll_s)
+        os.ftruncate(fd, 0)
+        os.write(fd, f"pid {os.getpid()} on {os.uname().nodename} job {slurm_job_id()}\n".encode())
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+# --- checkpoint on signal ---------------------------------------------------------------------------
+
+class StopRequest:
+    """Turns submitit's immediate USR2 handler into "checkpoint at the next safe point, then requeue".
+
+    ``requested()`` is what the training loop polls after each update. The env worker processes
+    must survive the signal: SLURM signals every process of the step, and USR2 terminates a
+    process that does not handle it. :meth:`install` therefore blocks USR2 in the main thread, so
+    that every worker created afterwards (fork, forkserver or spawn) inherits a mask that blocks
+    it, and starts an idle helper thread that keeps it unblocked: the kernel delivers the signal
+    to that thread, and Python runs the handler in the main thread as usual.
+    """
+
+    def __init__(self, grace_s: float) -> None:
+        self.grace_s = max(1.0, grace_s)
+        self.signum: int | None = None
+        self._previous: Any = None
+        self._previous_alarm: Any = None
+        self._idle = threading.Event()
+
+    def install(self) -> None:
+        self._previous = signal.getsignal(signal.SIGUSR2)
+        self._previous_alarm = signal.getsignal(signal.SIGALRM)
+        signal.signal(signal.SIGUSR2, self._on_signal)
+        # Started before the main thread blocks USR2, so it inherits the unblocked mask.
+        threading.Thread(target=self._idle.wait, name="m3l-usr2-receiver", daemon=True).start()
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGUSR2})
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        if self.signum is not None:
+            return
+        self.signum = signum
+        print(f"m3l: caught {signal.Signals(signum).name}; checkpointing at the next safe point "
+              f"(at most {self.grace_s:.0f} s)", file=sys.stderr, flush=True)
+        # The deadline fires in the main thread through SIGALRM (a thread cannot sys.exit it).
+        signal.signal(signal.SIGALRM, self._on_deadline)
+        signal.setitimer(signal.ITIMER_REAL, self.grace_s)
+
+    def _on_deadline(self, signum: int, frame: Any) -> None:
+        print("m3l: no safe point before the grace period ended; requeuing from the newest "
+              "periodic checkpoint", file=sys.stderr, flush=True)
+        self.hand_over()
+
+    def requested(self) -> bool:
+        return self.signum is not None
+
+    def hand_over(self) -> None:
+        """Let submitit's own handler run now: it calls ``checkpoint()``, requeues and exits."""
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        previous = self._previous
+        if callable(previous):
+            previous(self.signum or signal.SIGUSR2, None)
+        raise SystemExit(-1)  # no submitit handler (not under submitit): just stop
+
+    def uninstall(self) -> None:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        if self._previous is not None:
+            signal.signal(signal.SIGUSR2, self._previous)
+        if self._previous_alarm is not None:
+            signal.signal(signal.SIGALRM, self._previous_alarm)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGUSR2})
+        self._idle.set()
+
+
+class _NeverRaised(Exception):
+    pass
+
+
+def _train_accepts_stop(train_run: Callable[..., Any]) -> bool:
+    return "stop" in inspect.signature(train_run).parameters
+
+
+def slurm_job_id() -> str:
+    """The id users see (``123_4`` for array task 4), or "-" outside SLURM."""
+    env = os.environ
+    if env.get("SLURM_ARRAY_JOB_ID") and env.get("SLURM_ARRAY_TASK_ID"):
+        return f"{env['SLURM_ARRAY_JOB_ID']}_{env['SLURM_ARRAY_TASK_ID']}"
+    return env.get("SLURM_JOB_ID", "-")
+
+
+class TrainJob:
+    """The callable submitit pickles for one run. Idempotent: every call resumes or skips.
+
+    A requeued job (timeout, preemption, ``scontrol requeue``, node failure) re-runs this same
+    call; ``train_run`` finds ``done.json`` (then returns at once) or the newest valid checkpoint.
+    ``checkpoint()`` is submitit's hook: it returns the same call, since the state lives on disk.
+    """
+
+    def __init__(self, grace_s: float = 60.0, lock_wait_s: float = 120.0) -> None:
+        self.grace_s = grace_s
+        self.lock_wait_s = lock_wait_s
+
+    def __call__(self, cfg_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
+        import m3l.train
+        from m3l.spec import RunConfig
+
+        train_run = m3l.train.train_run
+        # raised by train_run(stop=...) after its checkpoint at the safe point
+        interrupted = getattr(m3l.train, "TrainingInterrupted", _NeverRaised)
+
+        cfg = RunConfig.model_validate(cfg_dict)
+        print(f"m3l: {cfg.run_id} -> {run_dir} (job {slurm_job_id()}, "
+              f"restart {os.environ.get('SLURM_RESTART_COUNT', '0')})", file=sys.stderr, flush=True)
+        # The lock wait covers a double spawn whose twin is still shutting down.
+        with run_lock(run_dir, wait_s=self.lock_wait_s):
+            if not _train_accepts_stop(train_run):  # older train_run: submitit's plain handler
+                return train_run(cfg, run_dir, progress=False)
+            stop = StopRequest(self.grace_s)
+            stop.install()
+            try:
+                return train_run(cfg, run_dir, progress=False, stop=stop.requested)
+            except interrupted as err:
+                print(f"m3l: {err}; requeuing", file=sys.stderr, flush=True)
+                stop.hand_over()  # checkpoint saved: requeue now
+                raise  # not reached
+            except Exception:
+                if stop.requested():  # e.g. an env worker killed by the same signal
+                    stop.hand_over()
+                raise
+            finally:
+                stop.uninstall()
+
+    def checkpoint(self, *args: Any, **kwargs: Any) -> Any:
+        import submitit
+
+        return submitit.helpers.DelayedSubmission(self, *args, **kwargs)
+
+
+# --- the launchers ------------------------------------------------------------------------------------
+
+def add_launcher_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``--launcher`` options of ``python -m m3l.run``."""
+    group = parser.add_argument_group("launcher")
+    group.add_argument("--launcher", choices=("local", "slurm"), default="local",
+                       help="local: train here, one run after another; slurm: one SLURM job per "
+                            "run (a job array per resource shape) through submitit")
+    group.add_argument("--slurm-logs", type=Path, default=None,
+                       help="submitit folder (default: RESULTS_ROOT/EXPERIMENT/slurm)")
+    group.add_argument("--wait", action="store_true",
+                       help="with --launcher slurm: wait for the jobs and report each run")
+
+
+def slurm_log_folder(spec: Spec, args: argparse.Namespace) -> Path:
+    root = args.slurm_logs or Path(args.results_root) / spec.experiment / "slurm"
+    return Path(root).absolute()
+
+
+def _slurm_of(spec: Spec) -> SlurmConfig:
+    return getattr(spec, "slurm", None) or SlurmConfig()
+
+
+def launch(runs: list[RunConfig], spec: Spec, args: argparse.Namespace,
+           slurm: SlurmConfig | None = None) -> int:
+    """Submit ``runs`` (already filtered and checked against their run dirs) as SLURM jobs.
+
+    Resources come from ``slurm`` or else the spec's ``slurm:`` block. Finished runs are not
+    submitted. Runs with equal resources go into one job array. Returns a process exit code: 0,
+    or 1 when ``--wait`` saw a run fail.
+    """
+    import submitit
+
+    from m3l.train import is_done
+
+    slurm = slurm or _slurm_of(spec)
+    if shutil.which("sbatch") is None:
+        print("error: --launcher slurm needs SLURM's sbatch on PATH (run on the cluster's login node)",
+              file=sys.stderr)
+        return 2
+    todo = [cfg for cfg in runs if not is_done(cfg.run_dir(args.results_root))]
+    for cfg in runs:
+        if cfg not in todo:
+            print(f"{cfg.run_id}: done, not submitted", file=sys.stderr)
+    if not todo:
+        return 0
+    folder = slurm_log_folder(spec, args)
+    groups: dict[tuple, list[RunConfig]] = {}
+    for cfg in todo:
+        params = submitit_parameters(cfg, slurm, f"m3l-{spec.experiment}")
+        groups.setdefault(_freeze(params), []).append(cfg)
+    grace = max(10.0, slurm.signal_delay_s - 30.0)  # leave submitit time to requeue
+    submitted: list[tuple[RunConfig, Any]] = []
+    for frozen, cfgs in groups.items():
+        executor = submitit.AutoExecutor(folder=folder / "%j", cluster="slurm",
+                                         slurm_max_num_timeout=slurm.max_requeues)
+        executor.update_parameters(**_thaw(frozen))
+        with executor.batch():
+            jobs = [executor.submit(TrainJob(grace_s=grace), cfg.to_dict(),
+                                    str(cfg.run_dir(args.results_root).absolute())) for cfg in cfgs]
+        submitted += list(zip(cfgs, jobs, strict=True))
+    for cfg, job in submitted:
+        print(f"{cfg.run_id}\tjob {job.job_id}\t{cfg.run_dir(args.results_root)}")
+    print(f"submitted {len(submitted)} run(s); logs in {folder}", file=sys.stderr)
+    if not args.wait:
+        return 0
+    return wait_for(submitted)
+
+
+_TERMINAL = {"BOOT_FAIL", "CANCELLED", "COMPLETED", "DEADLINE", "FAILED", "NODE_FAIL",
+             "OUT_OF_MEMORY", "PREEMPTED", "TIMEOUT", "SPECIAL_EXIT"}
+
+
+def squeue_states(job_ids: Sequence[str]) -> dict[str, str] | None:
+    """{job id: state} from squeue (None if squeue fails); finished jobs stay MinJobAge seconds.
+
+    squeue rather than submitit's sacct watcher: sacct needs slurmdbd, which small clusters (and
+    the test cluster) lack, and submitit's watcher then cannot tell a dead job from a running one.
+    """
+    import subprocess
+
+    if not job_ids:
+        return {}
+    try:
+        out = subprocess.run(["squeue", "-h", "--states=all", "-o", "%i|%T", "-j", ",".join(job_ids)],
+                             capture_output=True, text=True, timeout=60, check=False)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    if out.returncode != 0 and "Invalid job id" not in out.stderr:
+        return None
+    states = {}
+    for line in out.stdout.splitlines():
+        job_id, _, state = line.strip().partition("|")
+        if job_id:
+            states[job_id] = state.split()[0] if state else ""
+    return states
+
+
+def wait_for(submitted: list[tuple[RunConfig, Any]], poll_s: float = 5.0, grace_s: float = 60.0) -> int:
+    """Block until every job has ended; print each run's outcome; 1 if any failed.
+
+    A job has ended when submitit's result file exists (success or a Python error), or when SLURM
+    reports it finished, or no longer knows it, for ``grace_s`` without one (killed: OOM, node
+    failure, cancelled). A requeued job keeps its id and is PENDING meanwhile, so waiting goes on.
+    """
+    pending = {job.job_id: (cfg, job) for cfg, job in submitted}
+    gone_since: dict[str, float] = {}
+    failed = 0
+    while pending:
+        states = squeue_states(list(pending))  # None: squeue failed, judge by result files only
+        for job_id, (cfg, job) in list(pending.items()):
+            if job.paths.result_pickle.exists():
+                del pending[job_id]
+                try:
+                    summary = job.result()
+                    print(f"{cfg.run_id}: finished at {summary.get('env_steps')} env steps (job {job_id})",
+                          file=sys.stderr)
+                except Exception as err:  # noqa: BLE001 (report every run, then fail)
+                    failed += 1
+                    print(f"{cfg.run_id}: FAILED in job {job_id}: {type(err).__name__}: {err}", file=sys.stderr)
+                continue
+            if states is None:
+                continue
+            state = states.get(job_id)
+            if state is None or state in _TERMINAL:
+                first = gone_since.setdefault(job_id, time.monotonic())
+                if time.monotonic() - first > grace_s:
+                    del pending[job_id]
+                    failed += 1
+                    print(f"{cfg.run_id}: FAILED: job {job_id} ended ({state or 'unknown to squeue'}) "
+                          f"without a result; see {job.paths.stderr}", file=sys.stderr)
+            else:
+                gone_since.pop(job_id, None)
+        if pending:
+            time.sleep(poll_s)
+    return 1 if failed else 0
+
+
+def _freeze(params: dict[str, Any]) -> tuple:
+    return tuple(sorted((k, tuple(v) if isinstance(v, list) else
+                         tuple(sorted(v.items())) if isinstance(v, dict) else v) for k, v in params.items()))
+
+
+def _thaw(frozen: tuple) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in frozen:
+        if key == "slurm_additional_parameters":
+            out[key] = dict(value)
+        elif key == "slurm_setup":
+            out[key] = list(value)
+        else:
+            out[key] = value
+    return out

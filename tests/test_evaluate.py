@@ -1,0 +1,147 @@
+"""Evaluation (``python -m m3l.run SPEC --stage eval``): rows, provenance and clear errors."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+
+import pytest
+import yaml
+
+from m3l import evaluate as ev
+from m3l.run import main as run_main
+from m3l.spec import load_spec
+from m3l.train import train_run
+
+TINY_TRAIN = dict(n_envs=2, rollout=32, batch_size=16, n_epochs=1, total_steps=64, checkpoint_every=32,
+                  torch_threads=1)
+
+
+def write_spec(tmp_path, tiny_model, name="spec.yaml", **extra):
+    data = dict(experiment="evaltest", tasks=["fake"], methods=["m3l"], seeds=[0],
+                train=TINY_TRAIN, model=tiny_model, env=dict(vec_env="dummy", max_episode_steps=12),
+                eval=dict(checkpoints=4, episodes=3, conditions=["test", "train"]))
+    data.update(extra)
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """One tiny fake run, trained once for the module: 2 checkpoints (steps 32 and 64)."""
+    from conftest import TINY_MODEL  # noqa: PLC0415
+
+    tmp = tmp_path_factory.mktemp("eval")
+    spec_path = write_spec(tmp, dict(TINY_MODEL))
+    spec = load_spec(spec_path)
+    cfg = spec.runs()[0]
+    run_dir = cfg.run_dir(tmp / "results")
+    train_run(cfg, run_dir, progress=False)
+    return spec_path, spec, cfg, run_dir, tmp / "results"
+
+
+def read_rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_bad_spec_path_is_a_clear_error(tmp_path, capsys):
+    missing = tmp_path / "no_such_spec.yaml"
+    assert run_main([str(missing), "--stage", "eval"]) == 2
+    assert f"spec file {missing} does not exist" in capsys.readouterr().err
+    assert ev.main([str(missing)]) == 2
+
+
+def test_run_without_checkpoints_is_named(tmp_path, tiny_model, capsys):
+    spec_path = write_spec(tmp_path, tiny_model, seeds=[0, 1])
+    code = run_main([str(spec_path), "--stage", "eval", "--results-root", str(tmp_path / "results")])
+    err = capsys.readouterr().err
+    assert code != 0
+    assert "run fake/m3l/seed0: no run directory" in err and "fake/m3l/seed1" in err
+    cfg = load_spec(spec_path).runs()[0]
+    (cfg.run_dir(tmp_path / "results") / "checkpoints").mkdir(parents=True)
+    with pytest.raises(ev.EvalError, match=r"run fake/m3l/seed0: no checkpoints in .*checkpoints"):
+        ev.evaluate_run(cfg, cfg.run_dir(tmp_path / "results"))
+
+
+def test_evaluation_writes_one_row_per_episode_and_provenance(trained, capsys):
+    spec_path, spec, cfg, run_dir, root = trained
+    assert run_main([str(spec_path), "--stage", "eval", "--results-root", str(root)]) == 0
+    rows = read_rows(run_dir / "eval.csv")
+    # 2 checkpoints (fewer than the 4 asked for) x 2 conditions x 3 episodes
+    assert len(rows) == 12
+    assert set(ev.COLUMNS) <= set(rows[0])
+    assert {(r["checkpoint_step"], r["condition"]) for r in rows} == {
+        (s, c) for s in ("32", "64") for c in ("test", "train")}
+    assert {r["task"] for r in rows} == {"fake"} and {r["method"] for r in rows} == {"m3l"}
+    assert {r["deterministic"] for r in rows} == {"True"} and {r["frame_stack"] for r in rows} == {"4"}
+    assert all(int(r["length"]) > 0 and r["success"] in ("True", "False") for r in rows)
+
+    prov = json.loads((run_dir / "eval.json").read_text())
+    assert prov["config_hash"] == cfg.config_hash() and prov["spec_hash"] == ev.spec_hash(spec)
+    assert prov["eval"]["deterministic"] is True and prov["eval"]["episodes"] == 3
+    assert set(prov["git"]) >= {"commit", "dirty"}
+    assert prov["packages"]["torch"] and prov["packages"]["stable-baselines3"]
+    for entry in prov["checkpoints"]:
+        digest = hashlib.sha256((run_dir / entry["file"]).read_bytes()).hexdigest()
+        assert entry["sha256"] == digest
+    assert [c["step"] for c in prov["checkpoints"]] == [32, 64]
+
+
+def test_episodes_are_common_random_numbers(trained):
+    _, spec, cfg, run_dir, _ = trained
+    # Seeds depend on (base, run seed, condition, episode), never on method or checkpoint.
+    assert ev.episode_seed(1, 0, "test", 2) == ev.episode_seed(1, 0, "test", 2)
+    assert ev.episode_seed(1, 0, "test", 2) != ev.episode_seed(1, 0, "train", 2)
+    assert ev.episode_seed(1, 0, "test", 2) != ev.episode_seed(1, 1, "test", 2)
+    # Deterministic evaluation of the same checkpoints is exactly repeatable.
+    out = ev.evaluate_run(cfg, run_dir, ev.EvalConfig(checkpoints=1, episodes=2, conditions=["test"]))
+    first = read_rows(out)
+    again = read_rows(ev.evaluate_run(cfg, run_dir, ev.EvalConfig(checkpoints=1, episodes=2, conditions=["test"])))
+    assert [r["return"] for r in first] == [r["return"] for r in again]
+    assert {r["checkpoint_step"] for r in first} == {"64"}  # the last one
+
+
+def test_unfinished_or_stale_runs_are_refused(trained, tmp_path):
+    _, spec, cfg, run_dir, _ = trained
+    done = run_dir / "done.json"
+    saved = done.read_text()
+    done.unlink()
+    try:
+        with pytest.raises(ev.EvalError, match="fake/m3l/seed0: training has not finished"):
+            ev.evaluate_run(cfg, run_dir)
+        assert ev.evaluate_run(cfg, run_dir, ev.EvalConfig(checkpoints=1, episodes=1, conditions=["train"],
+                                                           require_done=False)).exists()
+    finally:
+        done.write_text(saved)
+    other = cfg.model_copy(update={"seed": 7})  # a config the checkpoints were not trained with
+    with pytest.raises(ev.EvalError, match="was trained with config"):
+        ev.evaluate_run(other, run_dir, ev.EvalConfig(checkpoints=1, episodes=1))
+
+
+def test_eval_block_is_validated(tmp_path, tiny_model):
+    from m3l.spec import SpecError  # noqa: PLC0415
+
+    with pytest.raises(SpecError, match="eval"):
+        load_spec(write_spec(tmp_path, tiny_model, eval=dict(episodes=0)))
+    with pytest.raises(SpecError, match="eval"):
+        load_spec(write_spec(tmp_path, tiny_model, eval=dict(conditions=["test", "test"])))
+    spec = load_spec(write_spec(tmp_path, tiny_model, eval=dict(episodes=5)))
+    assert spec.eval.episodes == 5 and spec.eval.checkpoints == 4 and spec.eval.deterministic
+    # the eval block never enters a run's resolved config (changing it must not retrain)
+    assert "eval" not in spec.runs()[0].to_dict()
+
+
+def test_changed_config_archives_the_old_run_when_asked(tmp_path, tiny_model, capsys):
+    spec_path = write_spec(tmp_path, tiny_model)
+    root = tmp_path / "results"
+    assert run_main([str(spec_path), "--results-root", str(root), "--no-progress"]) == 0
+    changed = write_spec(tmp_path, tiny_model, train={**TINY_TRAIN, "n_epochs": 2})
+    assert run_main([str(changed), "--results-root", str(root), "--no-progress"]) == 3  # refused
+    assert "differing fields: train.n_epochs" in capsys.readouterr().err
+    assert run_main([str(changed), "--results-root", str(root), "--no-progress", "--archive-stale"]) == 0
+    method_dir = root / "evaltest" / "fake" / "m3l"
+    assert len(list(method_dir.glob("seed0.stale-*"))) == 1
+    assert yaml.safe_load((method_dir / "seed0" / "config.yaml").read_text())["train"]["n_epochs"] == 2

@@ -1,0 +1,104 @@
+"""The report step on a small real run tree: summary, robust stats, claims and figures."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+import yaml
+
+from m3l import report as rp
+from m3l.run import main as run_main
+from m3l.spec import load_spec
+
+TINY_TRAIN = dict(n_envs=2, rollout=32, batch_size=16, n_epochs=1, total_steps=64, checkpoint_every=32,
+                  torch_threads=1)
+
+
+def is_pdf(path) -> bool:
+    data = path.read_bytes()
+    return data.startswith(b"%PDF-") and b"%%EOF" in data[-64:]
+
+
+@pytest.fixture(scope="module")
+def tree(tmp_path_factory):
+    """fake task x (m3l, vision_only) x 2 seeds, plus a frame-stack spec (k1, k4) x 2 seeds on
+    top of it through ``include``; trained and evaluated for real (tiny model, fake physics)."""
+    from conftest import TINY_MODEL  # noqa: PLC0415
+
+    tmp = tmp_path_factory.mktemp("report")
+    base = dict(experiment="rep", tasks=["fake"], methods=["m3l", "vision_only"], seeds=[0, 1],
+                train=TINY_TRAIN, model=dict(TINY_MODEL), env=dict(vec_env="dummy", max_episode_steps=12),
+                eval=dict(checkpoints=2, episodes=2),
+                report=dict(frame_stack_spec="fs.yaml", env_figures=[], bootstrap_reps=50, curve_bins=5,
+                            mae=dict(samples=2)))
+    (tmp / "main.yaml").write_text(yaml.safe_dump(base))
+    (tmp / "fs.yaml").write_text(yaml.safe_dump(dict(
+        include="main.yaml", experiment="rep_fs", methods=["m3l"],
+        variants={"k1": {"train": {"frame_stack": 1}}, "k4": {"train": {"frame_stack": 4}}},
+        report=dict(frame_stack_spec=None))))
+    root = tmp / "results"
+    for name in ("main.yaml", "fs.yaml"):
+        assert run_main([str(tmp / name), "--stage", "all", "--results-root", str(root), "--no-progress"]) == 0
+    return tmp, root
+
+
+def test_frame_stack_spec_includes_the_base(tree):
+    tmp, _ = tree
+    fs = load_spec(tmp / "fs.yaml")
+    assert fs.experiment == "rep_fs" and fs.methods == ["m3l"] and fs.eval.episodes == 2
+    assert fs.report.frame_stack_spec is None and fs.report.bootstrap_reps == 50
+    assert [r.run_id for r in fs.runs()] == ["fake/m3l/k1/seed0", "fake/m3l/k1/seed1",
+                                             "fake/m3l/k4/seed0", "fake/m3l/k4/seed1"]
+    assert [r.train.frame_stack for r in fs.runs()] == [1, 1, 4, 4]
+
+
+def test_report_writes_summary_robust_claims_and_figures(tree):
+    tmp, root = tree
+    figs = tmp / "figs"
+    assert rp.main([str(tmp / "main.yaml"), "--results-root", str(root), "--figures-dir", str(figs)]) == 0
+
+    summary = pd.read_csv(root / "rep" / "summary.csv")
+    assert len(summary) == 4  # fake x 2 methods x 2 conditions
+    assert set(zip(summary["method"], summary["condition"])) == {
+        (m, c) for m in ("m3l", "vision_only") for c in ("test", "train")}
+    assert (summary["n_seeds"] == 2).all() and (summary["n_checkpoints"] == 2).all()
+    assert (summary["n_episodes"] == 2 * 2 * 2).all()
+    assert summary["success_se"].notna().all()  # 2 seeds: a real standard error
+
+    robust = pd.read_csv(root / "rep" / "robust.csv")
+    assert {"iqm", "mean", "poi"} <= set(robust["statistic"])
+    assert (robust["reps"] == 50).all()
+    poi = robust[robust["statistic"] == "poi"]
+    assert set(zip(poi["method"], poi["baseline"])) == {("m3l", "vision_only")}
+
+    fs_summary = pd.read_csv(root / "rep_fs" / "summary.csv")
+    assert sorted(fs_summary["frame_stack"].unique()) == [1, 4]
+    curves = pd.read_csv(root / "rep_fs" / "curves.csv")
+    assert sorted(curves["frame_stack"].unique()) == [1, 4]
+
+    claims = (root / "rep" / "claims.md").read_text()
+    assert claims.startswith("# Claims") and "| a |" in claims and "| e |" in claims
+    for name in rp.RESULT_FIGURES:
+        assert is_pdf(figs / f"{name}.pdf"), name
+
+
+def test_report_names_runs_without_evaluation(tree, capsys):
+    tmp, root = tree
+    spec = yaml.safe_load((tmp / "main.yaml").read_text())
+    spec["seeds"] = [0, 1, 5]
+    (tmp / "more.yaml").write_text(yaml.safe_dump(spec))
+    assert rp.main([str(tmp / "more.yaml"), "--results-root", str(root), "--stage", "aggregate"]) == 2
+    err = capsys.readouterr().err
+    assert "fake/m3l/seed5" in err and "fake/vision_only/seed5" in err and "no eval.csv" in err
+    assert rp.main([str(tmp / "missing.yaml")]) == 2
+    assert "missing.yaml does not exist" in capsys.readouterr().err
+
+
+def test_figures_are_functions_of_the_tables(tree, tmp_path):
+    """Restyling needs only the CSVs: a figure rebuilt from them alone is a valid PDF."""
+    tmp, root = tree
+    from m3l.figures.results import plot_generalization, save_pdf  # noqa: PLC0415
+
+    summary = pd.read_csv(root / "rep" / "summary.csv")
+    out = save_pdf(plot_generalization(summary, condition="train"), tmp_path / "restyled.pdf")
+    assert is_pdf(out)

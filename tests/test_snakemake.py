@@ -1,0 +1,106 @@
+"""The Snakemake DAG end to end on a tiny spec (fake tasks, so no physics), and its rerun rules."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+WITH_FAKES = REPO / "tests" / "with_fakes.py"
+
+pytestmark = pytest.mark.skipif(shutil.which("snakemake") is None, reason="snakemake not installed")
+
+
+def snakemake(workdir: Path, spec: Path, *targets: str, dry: bool = False) -> str:
+    # targets before --config: --config takes every following word as key=value
+    cmd = ["snakemake", *targets, "-s", str(REPO / "Snakefile"), "--directory", str(workdir), "--cores", "2",
+           "--config", f"spec={spec}", "results_root=results", "figures_dir=figs",
+           f"launcher={sys.executable} {WITH_FAKES}", f"preload={WITH_FAKES}"]
+    if dry:
+        cmd.append("--dry-run")
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-6000:]
+    return out
+
+
+def planned(out: str) -> dict[str, int]:
+    """rule -> number of jobs from a dry run's job-stats table."""
+    if "Nothing to be done" in out:
+        return {}
+    table = out.split("Job stats:")[1].split("\n\n")[0]
+    return {m[1]: int(m[2]) for m in re.finditer(r"^(\w+)\s+(\d+)\s*$", table, re.M) if m[1] != "total"}
+
+
+@pytest.fixture(scope="module")
+def dag(tmp_path_factory):
+    from conftest import TINY_MODEL  # noqa: PLC0415
+
+    tmp = tmp_path_factory.mktemp("dag")
+    # 2 + 2 runs: every rule runs, at the smallest size that still has two methods and two k
+    main = dict(experiment="dag", tasks=["fake"], methods=["m3l", "end_to_end"], seeds=[0],
+                train=dict(n_envs=2, rollout=32, batch_size=16, n_epochs=1, total_steps=64,
+                           checkpoint_every=32, torch_threads=1),
+                model=dict(TINY_MODEL), env=dict(vec_env="dummy", max_episode_steps=10),
+                eval=dict(checkpoints=2, episodes=2),
+                report=dict(frame_stack_spec="fs.yaml", env_figures=["inhand_tactile"], bootstrap_reps=20,
+                            curve_bins=5, mae=dict(samples=2)))
+    (tmp / "main.yaml").write_text(yaml.safe_dump(main))
+    (tmp / "fs.yaml").write_text(yaml.safe_dump(dict(
+        include="main.yaml", experiment="dag_fs", methods=["m3l"], seeds=[0],
+        variants={"k1": {"train": {"frame_stack": 1}}, "k4": {"train": {"frame_stack": 4}}},
+        report=dict(frame_stack_spec=None, env_figures=[]))))
+    work = tmp / "work"
+    work.mkdir()
+    out = snakemake(work, tmp / "main.yaml", "all")
+    return tmp, work, out
+
+
+def test_dag_builds_every_figure_and_table(dag):
+    tmp, work, _ = dag
+    for name in ("generalization", "baselines", "frame_stack", "mae_reconstruction", "inhand_tactile"):
+        data = (work / "figs" / f"{name}.pdf").read_bytes()
+        assert data.startswith(b"%PDF-") and b"%%EOF" in data[-64:], name
+    summary = pd.read_csv(work / "results" / "dag" / "summary.csv")
+    assert set(zip(summary["task"], summary["method"], summary["condition"])) == {
+        ("fake", m, c) for m in ("m3l", "end_to_end") for c in ("test", "train")}
+    assert (work / "results" / "dag" / "claims.md").is_file()
+    assert (work / "results" / "dag_fs" / "fake" / "m3l" / "k1" / "seed0" / "eval.json").is_file()
+    # checkpoints are not declared outputs, so they survive; the sentinel marks the end
+    run = work / "results" / "dag" / "fake" / "m3l" / "seed0"
+    assert (run / "done.json").is_file() and len(list((run / "checkpoints").glob("step_*.pt"))) == 2
+
+
+def test_nothing_to_do_then_only_affected_jobs_rerun(dag):
+    tmp, work, _ = dag
+    assert planned(snakemake(work, tmp / "main.yaml", "all", dry=True)) == {}
+    # Editing the eval block reruns evaluation and what follows it, never training.
+    spec = yaml.safe_load((tmp / "main.yaml").read_text())
+    spec["eval"]["episodes"] = 3
+    (tmp / "main.yaml").write_text(yaml.safe_dump(spec))
+    jobs = planned(snakemake(work, tmp / "main.yaml", "all", dry=True))
+    assert "train" not in jobs
+    # 2 main runs; the frame-stack spec includes main.yaml, so its 2 runs' eval block changed too
+    assert jobs["evaluate"] == 4 and jobs["aggregate"] == 2
+    # One figure target builds that figure and only what it needs.
+    jobs = planned(snakemake(work, tmp / "main.yaml", "figs/generalization.pdf", dry=True))
+    assert set(jobs) == {"evaluate", "aggregate", "figure"} and jobs["evaluate"] == 2
+
+
+def test_interrupted_training_resumes_from_its_checkpoints(dag):
+    tmp, work, _ = dag
+    run = work / "results" / "dag" / "fake" / "end_to_end" / "seed0"
+    (run / "done.json").unlink()  # as if killed after its last checkpoint, before the sentinel
+    (run / "checkpoints" / "step_64.pt").unlink()  # ... or even before the last checkpoint
+    snakemake(work, tmp / "main.yaml", str(Path("results") / "dag" / "fake" / "end_to_end" / "seed0" / "done.json"))
+    import json  # noqa: PLC0415
+
+    done = json.loads((run / "done.json").read_text())
+    assert done["resumed_from"].endswith("step_32.pt") and done["env_steps"] == 64
