@@ -19,6 +19,7 @@ PYTHON=${PYTHON:-python3}
 "$PYTHON" -m pip install -q -e ".[dev]"
 
 if [ "${1:-}" != "--install-only" ]; then
-  export MUJOCO_GL=${MUJOCO_GL:-egl}
-  "$PYTHON" -m m3l.demo
+  # The main job at its smallest default: the smoke reproduction, every task x method through
+  # train -> evaluate -> aggregate -> figures (about 9 minutes on 2 cores).
+  bash scripts/smoke_dag.sh
 fi
