@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -29,6 +28,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from scipy import stats
+
+from m3l.atomic import atomic_write_text
 
 TASKS: tuple[str, ...] = ("insertion", "door", "hand")
 METHODS: tuple[str, ...] = ("m3l", "m3l_vision_policy", "sequential", "vision_only", "end_to_end")
@@ -288,15 +289,7 @@ def write_summary(summary: pd.DataFrame, experiment: str,
 
 def _write_csv(df: pd.DataFrame, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            df.to_csv(fh, index=False)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files; results are for everyone to read
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_text(path, df.to_csv(index=False))
     return path
 
 
@@ -328,7 +321,7 @@ def iqm(scores: np.ndarray, axis: int | None = None) -> np.ndarray:
 def _rliable_interval(scores: dict, func: Callable, reps: int, confidence: float,
                       rng: np.random.Generator) -> tuple[float, float, float]:
     """One rliable stratified-bootstrap estimate: (point, low, high) of the only key."""
-    from rliable import library  # noqa: PLC0415 (import costs seconds; only the report needs it)
+    from rliable import library
 
     seed = int(rng.integers(0, 2**32 - 1))
     # rliable's StratifiedBootstrap draws its indices from numpy's *global* RNG and ignores
@@ -357,7 +350,7 @@ def bootstrap_ci(scores: np.ndarray, statistic: Callable[..., np.ndarray] = iqm,
     functions are; with one task the stratified bootstrap resamples that task's seeds.
     ``iqm`` and the mean are computed with ``rliable.metrics.aggregate_iqm`` / ``aggregate_mean``.
     """
-    from rliable import metrics  # noqa: PLC0415
+    from rliable import metrics
 
     scores = np.asarray(scores, dtype=float).reshape(-1)
     if scores.size == 0:
@@ -391,7 +384,7 @@ def probability_of_improvement(x_by_task: Sequence[np.ndarray], y_by_task: Seque
     rng = rng if rng is not None else np.random.default_rng(0)
     if len({x.size for x, _ in pairs}) > 1 or len({y.size for _, y in pairs}) > 1:
         return probability_of_improvement_numpy(pairs, reps=reps, confidence=confidence, rng=rng)
-    from rliable import metrics  # noqa: PLC0415
+    from rliable import metrics
 
     x = np.stack([x for x, _ in pairs], axis=1)  # runs x tasks
     y = np.stack([y for _, y in pairs], axis=1)

@@ -8,8 +8,6 @@ back to the previous checkpoint when the newest one is unreadable (ECOSYSTEM: SB
 
 from __future__ import annotations
 
-import json
-import os
 import re
 import warnings
 from pathlib import Path
@@ -17,46 +15,17 @@ from typing import Any
 
 import torch
 
+from m3l.atomic import atomic_write_bytes
+
 FORMAT = "m3l-checkpoint-v1"
 REQUIRED = ("format", "config", "config_hash", "num_timesteps", "policy", "optimizers", "vecnormalize",
             "rng", "spaces", "complete")
 STEP_RE = re.compile(r"^step_(\d+)\.pt$")
 
 
+
 class CheckpointError(RuntimeError):
     pass
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def atomic_write_bytes(path: str | Path, write: Any) -> None:
-    """Run ``write(file)`` into a temp sibling of ``path`` and move it into place atomically."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    _fsync_dir(path.parent)
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    atomic_write_bytes(path, lambda f: f.write(text.encode()))
-
-
-def atomic_write_json(path: str | Path, obj: Any) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
 
 
 def checkpoint_path(run_dir: str | Path, step: int) -> Path:

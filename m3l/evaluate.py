@@ -93,7 +93,7 @@ class EvalError(RuntimeError):
 
 def select_checkpoints(run_id: str, run_dir: str | Path, n: int, require_done: bool = True) -> list[Path]:
     """The last ``n`` checkpoints of a run (fewer if it has fewer), oldest first."""
-    from m3l.checkpoint import list_checkpoints  # noqa: PLC0415
+    from m3l.checkpoint import list_checkpoints
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -126,7 +126,7 @@ def sha256_file(path: str | Path) -> str:
 
 def git_state(cwd: str | Path | None = None) -> dict[str, Any]:
     """Commit and dirty flag (tracked files only) of the repository holding the m3l package."""
-    import m3l  # noqa: PLC0415
+    import m3l
 
     where = Path(cwd) if cwd else Path(m3l.__file__).resolve().parents[1]
 
@@ -154,7 +154,7 @@ def package_versions() -> dict[str, str | None]:
 
 
 def spec_hash(spec: Spec) -> str:
-    from m3l.spec import config_hash  # noqa: PLC0415
+    from m3l.spec import config_hash
 
     return config_hash(spec.model_dump(mode="json"))
 
@@ -177,10 +177,11 @@ def run_episode(policy: Any, env: Any, seed: int, deterministic: bool) -> tuple[
 def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | None = None, *,
                  spec_digest: str | None = None, log: Any = sys.stderr) -> Path:
     """Evaluate one run into ``run_dir/eval.csv`` (+ ``eval.json``); returns the csv path."""
-    import torch as th  # noqa: PLC0415
+    import torch as th
 
-    from m3l.checkpoint import CheckpointError, atomic_write_json, atomic_write_text, load_policy  # noqa: PLC0415
-    from m3l.envfactory import make_env  # noqa: PLC0415
+    from m3l.atomic import atomic_write_json, atomic_write_text
+    from m3l.checkpoint import CheckpointError, load_policy
+    from m3l.envfactory import make_env
 
     eval_cfg = eval_cfg or EvalConfig()
     run_dir = Path(run_dir)
@@ -279,8 +280,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from m3l.run import select  # noqa: PLC0415
-    from m3l.spec import SpecError, load_spec  # noqa: PLC0415
+    from m3l.run import select
+    from m3l.spec import SpecError, load_spec
 
     parser = argparse.ArgumentParser(prog="python -m m3l.evaluate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -30,9 +30,8 @@ from stable_baselines3.common.vec_env import VecNormalize
 from tqdm.auto import tqdm
 
 from m3l.algo import PPOMAE, CompactDictRolloutBuffer
+from m3l.atomic import atomic_write_json, atomic_write_text
 from m3l.checkpoint import (
-    atomic_write_json,
-    atomic_write_text,
     checkpoint_path,
     latest_valid_checkpoint,
     save_checkpoint,

@@ -9,7 +9,6 @@ shared by all figures; a smoke run with one task and two methods still renders.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from m3l.aggregate import METHODS, TASKS
+from m3l.atomic import atomic_write_bytes
 
 METHOD_ORDER: tuple[str, ...] = METHODS
 METHOD_LABELS: dict[str, str] = {
@@ -217,13 +217,7 @@ def save_pdf(fig: Figure, path: str | os.PathLike) -> Path:
     and an interrupted write never leaves a truncated figure behind."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="pdf", bbox_inches="tight", metadata={"CreationDate": None})
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files; results are for everyone to read
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(
+        path, lambda f: fig.savefig(f, format="pdf", bbox_inches="tight", metadata={"CreationDate": None})
+    )
     return path
