@@ -38,28 +38,28 @@ class Constant:
     measured: bool = True
 
 
-_ENV_SRC = "benchmarks/env_throughput.py, 2-core Debian VM (load ~4), Mesa llvmpipe EGL, 2026-12-12"
-_HAND_SRC = "benchmarks/hand_throughput.py, 2-core Debian VM (load ~4), Mesa llvmpipe EGL, 2026-12-12"
-_DOOR_SRC = "benchmarks/door_throughput.py, 2-core Debian VM (load 6.5: pessimistic), 2026-12-12"
+_ENV_SRC = "benchmarks/env_throughput.py, idle 2-core Debian VM, Mesa llvmpipe EGL, 2026-12-12"
+_HAND_SRC = "benchmarks/hand_throughput.py, idle 2-core Debian VM, Mesa llvmpipe EGL, 2026-12-12"
+_DOOR_SRC = "benchmarks/door_throughput.py, idle 2-core Debian VM, Mesa llvmpipe EGL, 2026-12-12"
 _UPD_SRC = "benchmarks/update_throughput.py --batch 64, 2-core Debian VM, 2026-12-12"
 
 THROUGHPUT: dict[str, Constant] = {
     # env steps/s of ONE env process (random actions, 64x64 render): what each SubprocVecEnv worker
     # runs at; GPU nodes render through EGL on the GPU, so these are conservative there.
-    "env_insertion_vision_and_touch": Constant(82.0, "steps/s", _ENV_SRC + " (32x32 pads)"),
-    "env_insertion_vision": Constant(82.0, "steps/s", _ENV_SRC + " (32x32 pads; touch still simulated)"),
-    "env_insertion_touch": Constant(85.8, "steps/s", _ENV_SRC + " (32x32 pads)"),
+    "env_insertion_vision_and_touch": Constant(101.6, "steps/s", _ENV_SRC + " (32x32 pads)"),
+    "env_insertion_vision": Constant(101.6, "steps/s", _ENV_SRC + " (32x32 pads; touch still simulated)"),
+    "env_insertion_touch": Constant(170.6, "steps/s", _ENV_SRC + " (32x32 pads)"),
     # door: robosuite's Panda + OSC controller at 20 Hz; physics + pads cost more than insertion
-    "env_door_vision_and_touch": Constant(6.7, "steps/s", _DOOR_SRC + " (32x32 pads)"),
-    "env_door_vision": Constant(6.7, "steps/s", _DOOR_SRC + " (32x32 pads, as vision+touch: same physics)"),
-    "env_hand_vision_and_touch": Constant(100.9, "steps/s", _HAND_SRC),
-    "env_hand_vision": Constant(106.4, "steps/s", _HAND_SRC),
+    "env_door_vision_and_touch": Constant(18.7, "steps/s", _DOOR_SRC + " (32x32 pads)"),
+    "env_door_vision": Constant(18.7, "steps/s", _DOOR_SRC + " (32x32 pads, as vision+touch: same physics)"),
+    "env_hand_vision_and_touch": Constant(169.9, "steps/s", _HAND_SRC),
+    "env_hand_vision": Constant(174.1, "steps/s", _HAND_SRC),
     # Parallel efficiency of n_envs worker processes on n_envs dedicated cores (memory bandwidth,
     # the main process's pipe traffic). Assumed; measure with train_log.csv's rollout_fps.
     "env_scaling": Constant(0.8, "fraction", "assumed (no multi-core node measured yet)", False),
     # One minibatch update (CNNs + MAE + PPO, fwd+bwd+Adam) at the paper's model size.
-    "update_cpu": Constant(7.3, "samples/s", _UPD_SRC + ": 17.6 CPU-seconds per 64-sample update "
-                           "(2 threads) at load 9, i.e. 64 / (17.6 / 2) on 2 free cores"),
+    "update_cpu": Constant(9.1, "samples/s", _UPD_SRC + ": 7.0 s per 64-sample update "
+                           "(2 threads, load 2)"),
     "update_gpu": Constant(3000.0, "samples/s", "ASSUMED for one H100-class GPU, bf16, batch 512 "
                            "(not measured: no GPU here); run benchmarks/update_throughput.py "
                            "--device cuda --batch 512 --bf16 and pass --throughput update_gpu=...",

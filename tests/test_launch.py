@@ -270,7 +270,8 @@ def test_cost_block_of_the_dry_run():
     text = cost.format_estimate(runs, SlurmConfig(time_min=240), done={runs[0].run_id})
     assert "19 run(s) to train (1 done), 57,000,000 env steps" in text
     assert "CPU-hours" in text and "GPU-hours" in text
-    assert "ASSUMED update_gpu" in text and "env_insertion_vision_and_touch = 82 steps/s" in text
+    measured = cost.THROUGHPUT["env_insertion_vision_and_touch"].value
+    assert "ASSUMED update_gpu" in text and f"env_insertion_vision_and_touch = {measured:g} steps/s" in text
     given = cost.format_estimate(runs, SlurmConfig(), {"update_gpu": 5000.0})
     assert "ASSUMED update_gpu" not in given and "given update_gpu = 5000" in given
     assert "allocations of slurm.time_min=240" in text
