@@ -8,7 +8,6 @@ need_apt=()
 for lib in libEGL.so.1 libGL.so.1; do
   ldconfig -p | grep -q "$lib" || need_apt+=(libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri)
 done
-command -v pdftoppm >/dev/null || need_apt+=(poppler-utils)
 if [ ${#need_apt[@]} -gt 0 ]; then
   SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
   $SUDO apt-get update -qq && $SUDO apt-get install -y -qq "${need_apt[@]}" >/dev/null
@@ -20,6 +19,6 @@ PYTHON=${PYTHON:-python3}
 
 if [ "${1:-}" != "--install-only" ]; then
   # The main job at its smallest default: the smoke reproduction, every task x method through
-  # train -> evaluate -> aggregate -> figures (about 9 minutes on 2 cores).
+  # train -> evaluate -> aggregate -> figures (about 6 minutes on 2 cores).
   bash scripts/smoke_dag.sh
 fi
