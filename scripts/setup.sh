@@ -6,7 +6,8 @@ cd "$(dirname "$0")/.."
 
 need_apt=()
 for lib in libEGL.so.1 libGL.so.1; do
-  ldconfig -p | grep -q "$lib" || need_apt+=(libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri)
+  # grep without -q reads all of ldconfig's output: no SIGPIPE under pipefail
+  ldconfig -p | grep -F "$lib" >/dev/null || need_apt+=(libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri)
 done
 if [ ${#need_apt[@]} -gt 0 ]; then
   SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
