@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from matplotlib.figure import Figure
 
-from m3l.models.encoder import IMAGE_PATCH, TACTILE_PATCH, TOKENS_PER_STREAM, patchify
+from m3l.models.encoder import IMAGE_PATCH, TACTILE_PATCH, TOKENS_PER_STREAM
 
 
 def unpatchify(x: torch.Tensor, patch: int, channels: int, size: int) -> torch.Tensor:
@@ -37,40 +37,18 @@ def unpatchify(x: torch.Tensor, patch: int, channels: int, size: int) -> torch.T
 @torch.no_grad()
 def reconstruct(mae: Any, inputs: dict[str, torch.Tensor], groups: list[list[str]] | None = None,
                 seed: int = 0) -> dict[str, dict[str, torch.Tensor]]:
-    """Per stream: ``target`` and ``reconstruction`` (B, C, H, W) and ``masked`` (B, 64) bool.
-
-    Mirrors ``MAE.forward`` (same mask counts, same decoder) but returns the predictions
-    instead of the loss.
-    """
-    enc = mae.encoder
-    streams = [s for s in enc.streams if s in inputs]
-    tokens = enc.tokenize(inputs, streams)
-    groups = [streams] if groups is None else [[s for s in g if s in streams] for g in groups]
-    b = next(iter(tokens.values())).shape[0]
+    """Per stream: ``target`` and ``reconstruction`` (B, C, H, W) and ``masked`` (B, 64) bool,
+    from the same masking and decoder as the training loss (``MAE.predict``)."""
     generator = torch.Generator().manual_seed(seed)
+    preds, masked = mae.predict(inputs, groups=groups, generator=generator)
     out: dict[str, dict[str, torch.Tensor]] = {}
-    for group in (g for g in groups if g):
-        visible, vis_idx, masked = [], {}, {}
-        for name in group:
-            order = torch.rand(b, TOKENS_PER_STREAM, generator=generator).argsort(1)
-            m = mae.counts[name]
-            masked[name], vis_idx[name] = order[:, :m], order[:, m:]
-            tok = tokens[name]
-            visible.append(tok.gather(1, vis_idx[name][..., None].expand(-1, -1, tok.shape[-1])))
-        encoded = mae.enc_to_dec(enc(torch.cat(visible, dim=1)))
-        parts = encoded.split([vis_idx[n].shape[1] for n in group], dim=1)
-        full = torch.cat([mae._decode_stream(n, p, vis_idx[n]) for n, p in zip(group, parts)], 1)
-        decoded = mae.decoder(full).split(TOKENS_PER_STREAM, dim=1)
-        for name, dec in zip(group, decoded):
-            target = inputs[name]
-            c, size = target.shape[1], target.shape[-1]
-            patch = IMAGE_PATCH if name == "image" else TACTILE_PATCH
-            pred = (mae.to_pixels if name == "image" else mae.to_taxels)(dec)
-            flags = torch.zeros(b, TOKENS_PER_STREAM, dtype=torch.bool)
-            flags.scatter_(1, masked[name], True)
-            out[name] = {"target": target, "reconstruction": unpatchify(pred, patch, c, size),
-                         "masked": flags}
-            assert patchify(target, patch).shape == pred.shape
+    for name, pred in preds.items():
+        target = inputs[name]
+        c, size = target.shape[1], target.shape[-1]
+        patch = IMAGE_PATCH if name == "image" else TACTILE_PATCH
+        flags = torch.zeros(pred.shape[0], TOKENS_PER_STREAM, dtype=torch.bool)
+        flags.scatter_(1, masked[name], True)
+        out[name] = {"target": target, "reconstruction": unpatchify(pred, patch, c, size), "masked": flags}
     return out
 
 

@@ -81,14 +81,14 @@ class MAE(nn.Module):
         index = 0 if name == "image" else 1 + int(name[7:])
         return full + self.dec_modality.weight[index] + self.dec_pos
 
-    def forward(
+    def predict(
         self,
         inputs: dict[str, torch.Tensor],
         tokens: dict[str, torch.Tensor] | None = None,
         groups: list[list[str]] | None = None,
         generator: torch.Generator | None = None,
-    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Reconstruction loss MSE_pixels + beta_T * MSE_taxels over ``inputs``' streams.
+    ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+        """Patch predictions and masked token indices per stream, under fresh random masks.
 
         ``tokens`` may be passed in when the caller already ran the CNNs on the same batch (the
         PPO loss of M3L uses the very same features); ``groups`` lists the streams that attend to
@@ -119,6 +119,19 @@ class MAE(nn.Module):
             decoded = self.decoder(full).split(TOKENS_PER_STREAM, dim=1)
             for name, dec in zip(group, decoded):
                 preds[name] = (self.to_pixels if name == "image" else self.to_taxels)(dec)
+        return preds, masked_idx
+
+    def forward(
+        self,
+        inputs: dict[str, torch.Tensor],
+        tokens: dict[str, torch.Tensor] | None = None,
+        groups: list[list[str]] | None = None,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Reconstruction loss MSE_pixels + beta_T * MSE_taxels over ``inputs``' streams."""
+        preds, masked_idx = self.predict(inputs, tokens, groups, generator)
+        streams = [s for s in self.encoder.streams if s in inputs]
+        device = next(iter(preds.values())).device
 
         stats: dict[str, torch.Tensor] = {}
         loss = torch.zeros((), device=device)
