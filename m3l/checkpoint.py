@@ -14,14 +14,17 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from gymnasium import spaces
 
 from m3l.atomic import atomic_write_bytes
+from m3l.config import RunConfig
+from m3l.methods import get_method
+from m3l.models.policy import M3LPolicy
 
 FORMAT = "m3l-checkpoint-v1"
 REQUIRED = ("format", "config", "config_hash", "num_timesteps", "policy", "optimizers", "vecnormalize",
             "rng", "spaces", "complete")
 STEP_RE = re.compile(r"^step_(\d+)\.pt$")
-
 
 
 class CheckpointError(RuntimeError):
@@ -86,15 +89,26 @@ def latest_valid_checkpoint(run_dir: str | Path, config_hash: str | None = None)
     return None
 
 
-def load_policy(path: str | Path, device: str | torch.device = "cpu"):
+def policy_kwargs(cfg: RunConfig) -> dict[str, Any]:
+    """Policy constructor kwargs from a run config: training and loading build the same net."""
+    method = get_method(cfg.method)
+    return {
+        "model": cfg.model.model_dump(), "policy_streams": method.policy_streams, "attention": method.attention,
+        "mask_ratio": cfg.train.mask_ratio, "beta_tactile": cfg.train.beta_tactile, "loss_on": cfg.train.rec_loss,
+    }
+
+
+def build_policy(cfg: RunConfig, observation_space: spaces.Dict, action_space: spaces.Space) -> M3LPolicy:
+    """The policy alone (evaluation); lr is irrelevant there, so a constant schedule."""
+    return M3LPolicy(observation_space, action_space, lambda _: cfg.train.learning_rate, **policy_kwargs(cfg))
+
+
+def load_policy(path: str | Path, device: str | torch.device = "cpu") -> tuple[M3LPolicy, RunConfig]:
     """(policy in eval mode, RunConfig) from a checkpoint, for evaluation without the trainer.
 
     The policy is an sb3 ActorCriticPolicy: ``policy.predict(obs, deterministic=...)`` works on
     frame-stacked observations from :func:`m3l.envfactory.make_env`; ``policy.mae`` holds the MAE.
     """
-    from m3l.spec import RunConfig
-    from m3l.train import build_policy
-
     payload = load_checkpoint(path, map_location=device)
     cfg = RunConfig.model_validate(payload["config"])
     policy = build_policy(cfg, payload["spaces"]["observation"], payload["spaces"]["action"]).to(device)

@@ -23,11 +23,11 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-if TYPE_CHECKING:
-    from m3l.launch import SlurmConfig
-    from m3l.spec import RunConfig
+from m3l.config import ModelConfig, RunConfig, SlurmConfig
+from m3l.launch import cpus_for
+from m3l.methods import get_method
 
 
 @dataclass(frozen=True)
@@ -91,8 +91,6 @@ def add_cost_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _model_scale(cfg: RunConfig) -> float:
     """Cost of this model's update relative to the paper's, from width^2 * depth (a rough proxy)."""
-    from m3l.spec import ModelConfig
-
     def work(m: Any) -> float:
         return (m.dim ** 2 * (m.depth + 1) + m.decoder_dim ** 2 * m.decoder_depth
                 + m.dim * m.mlp_dim * (m.depth + 1) / 2 + m.decoder_dim * m.decoder_mlp_dim * m.decoder_depth / 2)
@@ -126,9 +124,6 @@ class RunCost:
 
 def run_cost(cfg: RunConfig, slurm: SlurmConfig, overrides: dict[str, float] | None = None) -> RunCost:
     """Estimated cost of one run on a node with the resources of ``slurm``."""
-    from m3l.launch import cpus_for
-    from m3l.methods import get_method
-
     overrides = overrides or {}
     used: list[str] = []
 

@@ -16,6 +16,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from m3l.envs import TASKS, frame_stack
+from m3l.methods import get_method
 
 
 @dataclass(frozen=True)
@@ -61,8 +62,6 @@ def _build(entry: TaskEntry, kwargs: dict[str, Any], max_episode_steps: int | No
 
 def env_kwargs(task: str, cfg: Any, condition: str) -> dict[str, Any]:
     """Constructor kwargs for ``task`` under run config ``cfg`` (a RunConfig or its dict)."""
-    from m3l.methods import get_method
-
     cfg = cfg if isinstance(cfg, dict) else cfg.model_dump()
     entry = get_task(task)
     kwargs = dict(entry.default_kwargs)

@@ -36,53 +36,22 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator
 
-if TYPE_CHECKING:  # spec imports this module for EvalConfig; import it lazily at run time
-    from m3l.spec import RunConfig, Spec
+import m3l
+from m3l.atomic import atomic_write_json, atomic_write_text
+from m3l.checkpoint import CheckpointError, list_checkpoints, load_policy
+from m3l.config import CONDITIONS, EvalConfig, RunConfig, Spec, SpecError, config_hash
+from m3l.envfactory import make_env
+from m3l.spec import load_spec, select
 
-CONDITIONS = ("test", "train")
 EVAL_FILE, PROVENANCE_FILE = "eval.csv", "eval.json"
 COLUMNS = ["task", "method", "seed", "checkpoint_step", "condition", "episode", "return", "success",
            "length", "frame_stack", "deterministic", "episode_seed"]
 PACKAGES = ("m3l", "torch", "numpy", "mujoco", "gymnasium", "stable-baselines3", "robosuite",
             "gymnasium-robotics", "pandas", "pydantic")
-
-
-def _integral(value: Any) -> Any:
-    return int(value) if isinstance(value, float) and value.is_integer() else value
-
-
-_PosInt = Annotated[int, BeforeValidator(_integral), Field(gt=0)]
-_NonNegInt = Annotated[int, BeforeValidator(_integral), Field(ge=0)]
-
-
-class EvalConfig(BaseModel):
-    """The spec's ``eval:`` block. It never enters a run's resolved config (changing it reruns
-    evaluation, not training); its own hash is the evaluation jobs' rerun trigger."""
-
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    checkpoints: _PosInt = Field(4, description="evaluate the last N checkpoints of each run")
-    episodes: _PosInt = Field(25, description="episodes per checkpoint and condition")
-    conditions: list[Literal["test", "train"]] = Field(default_factory=lambda: ["test", "train"])
-    deterministic: bool = Field(True, description="mean action (True) or sampled actions")
-    seed: _NonNegInt = Field(100_000, description="base of the episode seeds")
-    device: str = "cpu"
-    require_done: bool = Field(True, description="refuse runs whose training has not finished")
-
-    @field_validator("conditions")
-    @classmethod
-    def _unique(cls, value: list[str]) -> list[str]:
-        if not value or len(set(value)) != len(value):
-            raise ValueError(f"eval.conditions must be non-empty without duplicates, got {value}")
-        return value
-
-    def config_hash(self) -> str:
-        return hashlib.sha256(json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()[:16]
 
 
 class EvalError(RuntimeError):
@@ -93,8 +62,6 @@ class EvalError(RuntimeError):
 
 def select_checkpoints(run_id: str, run_dir: str | Path, n: int, require_done: bool = True) -> list[Path]:
     """The last ``n`` checkpoints of a run (fewer if it has fewer), oldest first."""
-    from m3l.checkpoint import list_checkpoints
-
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise EvalError(f"run {run_id}: no run directory {run_dir} (train it first: "
@@ -126,8 +93,6 @@ def sha256_file(path: str | Path) -> str:
 
 def git_state(cwd: str | Path | None = None) -> dict[str, Any]:
     """Commit and dirty flag (tracked files only) of the repository holding the m3l package."""
-    import m3l
-
     where = Path(cwd) if cwd else Path(m3l.__file__).resolve().parents[1]
 
     def git(*args: str) -> str | None:
@@ -154,8 +119,6 @@ def package_versions() -> dict[str, str | None]:
 
 
 def spec_hash(spec: Spec) -> str:
-    from m3l.spec import config_hash
-
     return config_hash(spec.model_dump(mode="json"))
 
 
@@ -178,10 +141,6 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
                  spec_digest: str | None = None, log: Any = sys.stderr) -> Path:
     """Evaluate one run into ``run_dir/eval.csv`` (+ ``eval.json``); returns the csv path."""
     import torch as th
-
-    from m3l.atomic import atomic_write_json, atomic_write_text
-    from m3l.checkpoint import CheckpointError, load_policy
-    from m3l.envfactory import make_env
 
     eval_cfg = eval_cfg or EvalConfig()
     run_dir = Path(run_dir)
@@ -280,9 +239,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from m3l.run import select
-    from m3l.spec import SpecError, load_spec
-
     parser = argparse.ArgumentParser(prog="python -m m3l.evaluate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("spec", type=Path)

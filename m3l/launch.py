@@ -37,49 +37,11 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import Any
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
-
-if TYPE_CHECKING:  # m3l.spec imports SlurmConfig from here: no import of m3l.spec at load time
-    from m3l.spec import RunConfig, Spec
-
-
-def _integral(value: Any) -> Any:
-    if isinstance(value, float) and value.is_integer():
-        return int(value)
-    return value
-
-
-_PosInt = Annotated[int, BeforeValidator(_integral), Field(gt=0)]
-_NonNegInt = Annotated[int, BeforeValidator(_integral), Field(ge=0)]
-
-
-class SlurmConfig(BaseModel):
-    """The spec's ``slurm:`` block: resources of one training job (one run).
-
-    Never part of RunConfig: where a run is trained does not change what it learns, so editing
-    these fields never invalidates a run directory.
-    """
-
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    partition: str | None = None
-    account: str | None = None
-    qos: str | None = None
-    gpus: _NonNegInt = Field(1, description="GPUs per run (the paper-size update needs one)")
-    cpus_per_task: _PosInt | None = Field(
-        None, description="None: train.n_envs + 2 (one core per env process, the learner, slack)")
-    mem_gb: float = Field(40.0, gt=0, description="paper size needs 26-29 GB host memory (ECOSYSTEM)")
-    time_min: _PosInt = Field(24 * 60, description="per allocation; longer runs requeue and resume")
-    signal_delay_s: _PosInt = Field(
-        300, description="USR2 this long before the limit; must cover one rollout + update + save")
-    max_requeues: _NonNegInt = Field(
-        30, description="timeouts a run may take before submitit gives up (preemptions do not count)")
-    array_parallelism: _PosInt = 256
-    extra: list[str] = Field(default_factory=list, description='sbatch flags, e.g. "--constraint=a100"')
-    setup: list[str] = Field(default_factory=list, description="shell lines run before the job")
-    env: dict[str, str] = Field(default_factory=dict, description="exported in the job")
+import m3l.train
+from m3l.config import RunConfig, SlurmConfig, Spec
+from m3l.train import is_done
 
 
 def cpus_for(cfg: RunConfig, slurm: SlurmConfig) -> int:
@@ -272,9 +234,6 @@ class TrainJob:
         self.lock_wait_s = lock_wait_s
 
     def __call__(self, cfg_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
-        import m3l.train
-        from m3l.spec import RunConfig
-
         train_run = m3l.train.train_run
         # raised by train_run(stop=...) after its checkpoint at the safe point
         interrupted = getattr(m3l.train, "TrainingInterrupted", _NeverRaised)
@@ -340,7 +299,6 @@ def launch(runs: list[RunConfig], spec: Spec, args: argparse.Namespace,
     """
     import submitit
 
-    from m3l.train import is_done
 
     slurm = slurm or _slurm_of(spec)
     if shutil.which("sbatch") is None:

@@ -26,55 +26,17 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import TYPE_CHECKING
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from m3l.checkpoint import list_checkpoints
+from m3l.config import ENV_FIGURE_NAMES, MAEFigureConfig, ReportConfig, RunConfig, Spec, SpecError  # noqa: F401
+from m3l.spec import load_spec
 
 if TYPE_CHECKING:
     import pandas as pd
 
-    from m3l.spec import RunConfig, Spec
-
 RESULT_FIGURES = ("generalization", "baselines", "frame_stack", "mae_reconstruction")
-ENV_FIGURE_NAMES = ("observations", "envs", "generalization_examples", "objects", "inhand_tactile")
 TABLES = ("summary.csv", "robust.csv", "curves.csv", "auc.csv")
-
-
-def _integral(value: Any) -> Any:
-    return int(value) if isinstance(value, float) and value.is_integer() else value
-
-
-_PosInt = Annotated[int, BeforeValidator(_integral), Field(gt=0)]
-
-
-class MAEFigureConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    task: str | None = Field(None, description="default: the spec's first task")
-    method: str = "m3l"
-    seed: int | None = Field(None, description="default: the spec's first seed")
-    samples: _PosInt = 4
-
-
-class ReportConfig(BaseModel):
-    """The spec's ``report:`` block: what the report step reads and draws, never training."""
-
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    figures_dir: str = "figures"
-    frame_stack_spec: str | None = Field(None, description="spec of the frame-stack ablation, "
-                                         "relative to this spec's file")
-    env_figures: list[Literal[ENV_FIGURE_NAMES]] = Field(default_factory=lambda: list(ENV_FIGURE_NAMES))  # type: ignore[valid-type]
-    env_pad_resolution: Literal[8, 32] = 32
-    mae: MAEFigureConfig = Field(default_factory=MAEFigureConfig)
-    bootstrap_reps: _PosInt = 2000
-    curve_bins: _PosInt = 100
-    metric: Literal["success", "return"] = "success"
-
-    def config_hash(self) -> str:
-        from m3l.spec import config_hash  # noqa: PLC0415
-
-        return config_hash(self.model_dump(mode="json"))
 
 
 class ReportError(RuntimeError):
@@ -154,7 +116,7 @@ def aggregate(spec: Spec, results_root: str | Path = "results") -> dict[str, Pat
 
 
 def _read(path: Path) -> pd.DataFrame:
-    import pandas as pd  # noqa: PLC0415 (spec imports this module for ReportConfig; keep that cheap)
+    import pandas as pd  # noqa: PLC0415 (the Snakefile imports this module; keep that cheap)
 
     if not path.is_file():
         raise ReportError(f"{path} does not exist; run python -m m3l.report SPEC --stage aggregate first")
@@ -171,7 +133,6 @@ def claims(spec: Spec, spec_path: str | Path, results_root: str | Path = "result
     fs_summary = fs_auc = None
     fs_path = frame_stack_spec_path(spec, spec_path)
     if fs_path is not None:
-        from m3l.spec import load_spec  # noqa: PLC0415
 
         fs_dir = experiment_dir(load_spec(fs_path), results_root)
         fs_summary, fs_auc = _read(fs_dir / "summary.csv"), _read(fs_dir / "auc.csv")
@@ -205,7 +166,6 @@ def make_figure(name: str, spec: Spec, spec_path: str | Path, results_root: str 
     elif name == "frame_stack":
         fs_path = frame_stack_spec_path(spec, spec_path)
         if fs_path is not None:
-            from m3l.spec import load_spec  # noqa: PLC0415
 
             fs_spec = load_spec(fs_path)
             base, task, method = experiment_dir(fs_spec, results_root), fs_spec.tasks[0], fs_spec.methods[0]
@@ -226,7 +186,6 @@ def make_figure(name: str, spec: Spec, spec_path: str | Path, results_root: str 
 
 
 def _mae_figure(spec: Spec, results_root: str | Path, out: Path) -> Path:
-    from m3l.checkpoint import list_checkpoints  # noqa: PLC0415
     from m3l.figures.mae import mae_reconstruction  # noqa: PLC0415
 
     cfg = mae_run(spec)
@@ -245,7 +204,6 @@ def _mae_figure(spec: Spec, results_root: str | Path, out: Path) -> Path:
 def report(spec_path: str | Path, results_root: str | Path = "results", out_dir: str | Path | None = None,
            stages: tuple[str, ...] = ("aggregate", "claims", "figures"),
            only: list[str] | None = None) -> list[Path]:
-    from m3l.spec import load_spec  # noqa: PLC0415
 
     spec = load_spec(spec_path)
     written: list[Path] = []
@@ -265,7 +223,6 @@ def report(spec_path: str | Path, results_root: str | Path = "results", out_dir:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from m3l.spec import SpecError  # noqa: PLC0415
 
     parser = argparse.ArgumentParser(prog="python -m m3l.report", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -19,18 +19,8 @@ from pathlib import Path
 from m3l.cost import add_cost_arguments, format_estimate, parse_overrides
 from m3l.evaluate import EvalError, evaluate_spec
 from m3l.launch import RunLockedError, add_launcher_arguments, launch, run_lock
-from m3l.spec import RunConfig, SpecError, load_spec
+from m3l.spec import RunConfig, SpecError, load_spec, select
 from m3l.train import ConfigMismatchError, is_done, prepare_run_dir, train_run
-
-
-def select(runs: list[RunConfig], wanted: list[str] | None) -> list[RunConfig]:
-    if not wanted:
-        return runs
-    ids = {r.run_id: r for r in runs}
-    unknown = [w for w in wanted if w not in ids]
-    if unknown:
-        raise SpecError(f"--run {unknown} not in this spec; its runs are: {sorted(ids)}")
-    return [ids[w] for w in wanted]
 
 
 def main(argv: list[str] | None = None) -> int:

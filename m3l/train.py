@@ -24,16 +24,17 @@ from typing import Any
 import numpy as np
 import torch as th
 import yaml
-from gymnasium import spaces
 from stable_baselines3.common.logger import configure as configure_logger
 from stable_baselines3.common.vec_env import VecNormalize
 from tqdm.auto import tqdm
 
 from m3l.algo import PPOMAE, CompactDictRolloutBuffer
 from m3l.atomic import atomic_write_json, atomic_write_text
-from m3l.checkpoint import (
+from m3l.checkpoint import (  # build_policy, policy_kwargs: importable from here as before
+    build_policy,  # noqa: F401
     checkpoint_path,
     latest_valid_checkpoint,
+    policy_kwargs,
     save_checkpoint,
 )
 from m3l.envfactory import make_vec_env
@@ -59,19 +60,6 @@ class ConfigMismatchError(RuntimeError):
 def derived_seed(seed: int, *purpose: int) -> int:
     """Independent 32-bit seeds per component (buffer shuffling, masks, env resets after resume)."""
     return int(np.random.SeedSequence([seed, *purpose]).generate_state(1)[0])
-
-
-def policy_kwargs(cfg: RunConfig) -> dict[str, Any]:
-    method = get_method(cfg.method)
-    return {
-        "model": cfg.model.model_dump(), "policy_streams": method.policy_streams, "attention": method.attention,
-        "mask_ratio": cfg.train.mask_ratio, "beta_tactile": cfg.train.beta_tactile, "loss_on": cfg.train.rec_loss,
-    }
-
-
-def build_policy(cfg: RunConfig, observation_space: spaces.Dict, action_space: spaces.Space) -> M3LPolicy:
-    """The policy alone (evaluation); lr is irrelevant there, so a constant schedule."""
-    return M3LPolicy(observation_space, action_space, lambda _: cfg.train.learning_rate, **policy_kwargs(cfg))
 
 
 def resolve_device(name: str) -> str:

@@ -1,0 +1,349 @@
+"""The experiment schema: every config block of a spec, in one module that every stage imports.
+
+A spec's blocks configure different stages (``train``/``model``/``env`` the run, ``eval:`` the
+evaluation, ``slurm:`` the cluster job, ``report:`` tables and figures), but they are validated
+together when a spec loads, so their classes live here rather than in the stages: a stage imports
+this module, never the other way round, and loading a spec imports no stage.
+:mod:`m3l.spec` loads, merges and resolves spec files into these classes and re-exports them.
+
+Only ``train``/``model``/``env`` enter a run's resolved :class:`RunConfig` (what a run directory
+is bound to); ``eval``/``slurm``/``report`` never do, so editing them never invalidates a run.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from m3l.envfactory import TASK_TABLE
+from m3l.methods import METHODS
+
+CONDITIONS = ("test", "train")
+ENV_FIGURE_NAMES = ("observations", "envs", "generalization_examples", "objects", "inhand_tactile")
+
+
+def _integral(value: Any) -> Any:
+    """YAML writes 3e6 as a float; accept floats that are whole numbers for integer fields."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+Int = Annotated[int, BeforeValidator(_integral)]
+PosInt = Annotated[int, BeforeValidator(_integral), Field(gt=0)]
+NonNegInt = Annotated[int, BeforeValidator(_integral), Field(ge=0)]
+
+
+class Strict(BaseModel):
+    """Unknown keys are errors and "8" is not an int: a typo must never silently use a default."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+class TrainConfig(Strict):
+    n_envs: PosInt = 8
+    rollout: PosInt = Field(32768, description="N_PPO: env steps per rollout over all envs")
+    batch_size: PosInt = 512
+    n_epochs: PosInt = 10
+    learning_rate: float = Field(1e-4, gt=0)
+    gamma: float = Field(0.99, gt=0, le=1)
+    gae_lambda: float = Field(0.95, ge=0, le=1)
+    clip_range: float = Field(0.2, gt=0)
+    ent_coef: float = Field(0.0, ge=0)
+    vf_coef: float = Field(0.5, ge=0)
+    max_grad_norm: float = Field(0.5, gt=0)
+    target_kl: float | None = Field(None, gt=0)
+    normalize_reward: bool = True
+    mask_ratio: float = Field(0.95, gt=0, lt=1)
+    beta_tactile: float = Field(10.0, ge=0)
+    rec_loss: Literal["all", "masked"] = Field("all", description="release: all patches; MAE paper: masked")
+    update: Literal["joint", "separate"] = Field("joint", description="separate = hand's n MAE steps then PPO")
+    rep_steps: PosInt = Field(16, description="n: MAE steps per minibatch when update=separate")
+    frame_stack: PosInt = 4
+    total_steps: PosInt = 3_000_000
+    checkpoint_every: PosInt = 100_000
+    micro_batch: PosInt | None = Field(
+        128, description="gradient-accumulation chunk (same math, bounded activation memory); None = whole minibatch"
+    )
+    tactile_dtype: Literal["float32", "float16"] = "float32"
+    device: str = "auto"
+    amp: Literal["none", "bf16"] = "none"
+    torch_threads: PosInt | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TrainConfig:
+        if self.rollout % self.n_envs:
+            raise ValueError(f"train.rollout ({self.rollout}) must be a multiple of train.n_envs ({self.n_envs})")
+        if self.batch_size > self.rollout:
+            raise ValueError(f"train.batch_size ({self.batch_size}) is larger than train.rollout ({self.rollout})")
+        if self.update == "separate" and self.rep_steps > self.batch_size:
+            raise ValueError(f"train.rep_steps ({self.rep_steps}) is larger than train.batch_size")
+        if self.checkpoint_every > self.total_steps:
+            raise ValueError("train.checkpoint_every is larger than train.total_steps")
+        return self
+
+
+class ModelConfig(Strict):
+    dim: PosInt = 256
+    depth: PosInt = 4
+    heads: PosInt = 4
+    mlp_dim: PosInt = 512
+    decoder_dim: PosInt = 256
+    decoder_depth: PosInt = 3
+    decoder_heads: PosInt = 4
+    decoder_mlp_dim: PosInt = 1024
+    policy_layers: PosInt = 1
+    actor_critic_layers: Literal["shared", "separate"] = Field(
+        "shared", description="release: one transformer layer shared; paper: one each"
+    )
+    net_arch: list[PosInt] = Field(default_factory=lambda: [256, 256])
+    log_std_init: float = 0.0
+
+    @model_validator(mode="after")
+    def _shapes(self) -> ModelConfig:
+        for name, heads in (("dim", "heads"), ("decoder_dim", "decoder_heads")):
+            width, h = getattr(self, name), getattr(self, heads)
+            if width % h:
+                raise ValueError(f"model.{name} ({width}) must be divisible by model.{heads} ({h})")
+            if width % 4:
+                raise ValueError(f"model.{name} ({width}) must be divisible by 4 (2D sin-cos embedding)")
+        return self
+
+
+class EnvConfig(Strict):
+    pad_resolution: Literal[8, 32] | None = Field(None, description="None: the env's default (32)")
+    max_episode_steps: PosInt | None = None
+    vec_env: Literal["subproc", "dummy"] = "subproc"
+    start_method: Literal["fork", "forkserver", "spawn"] | None = None
+    kwargs: dict[str, Any] = Field(default_factory=dict)
+
+
+class TaskOverride(Strict):
+    train: dict[str, Any] = Field(default_factory=dict)
+    model: dict[str, Any] = Field(default_factory=dict)
+    env: dict[str, Any] = Field(default_factory=dict)
+
+
+TASK_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
+    "door": {"train": {"rollout": 4800}},  # paper Table 1: N_PPO = 4800 for door
+    "hand": {"train": {"update": "separate", "rep_steps": 16}},  # paper Table 1: n = 16
+}
+
+
+class RunConfig(Strict):
+    """Everything one training run depends on; its dump is the run directory's config.yaml."""
+
+    experiment: str
+    task: str
+    method: str
+    seed: NonNegInt
+    train: TrainConfig
+    model: ModelConfig
+    env: EnvConfig
+    variant: str | None = None
+
+    @property
+    def run_id(self) -> str:
+        middle = f"{self.variant}/" if self.variant else ""
+        return f"{self.task}/{self.method}/{middle}seed{self.seed}"
+
+    def run_dir(self, results_root: str | Path = "results") -> Path:
+        return Path(results_root) / self.experiment / self.run_id
+
+    def to_dict(self) -> dict[str, Any]:
+        # A variant-free run dumps (and hashes) exactly as before variants existed.
+        return self.model_dump(mode="json", exclude={"variant"} if self.variant is None else None)
+
+    def config_hash(self) -> str:
+        return config_hash(self.to_dict())
+
+
+def config_hash(cfg: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
+
+
+# --- the eval: block (m3l.evaluate) ---------------------------------------------------------
+
+class EvalConfig(Strict):
+    """The spec's ``eval:`` block. It never enters a run's resolved config (changing it reruns
+    evaluation, not training); its own hash is the evaluation jobs' rerun trigger."""
+
+    checkpoints: PosInt = Field(4, description="evaluate the last N checkpoints of each run")
+    episodes: PosInt = Field(25, description="episodes per checkpoint and condition")
+    conditions: list[Literal["test", "train"]] = Field(default_factory=lambda: ["test", "train"])
+    deterministic: bool = Field(True, description="mean action (True) or sampled actions")
+    seed: NonNegInt = Field(100_000, description="base of the episode seeds")
+    device: str = "cpu"
+    require_done: bool = Field(True, description="refuse runs whose training has not finished")
+
+    @field_validator("conditions")
+    @classmethod
+    def _unique(cls, value: list[str]) -> list[str]:
+        if not value or len(set(value)) != len(value):
+            raise ValueError(f"eval.conditions must be non-empty without duplicates, got {value}")
+        return value
+
+    def config_hash(self) -> str:
+        return config_hash(self.model_dump(mode="json"))
+
+
+# --- the slurm: block (m3l.launch, m3l.cost) ------------------------------------------------
+
+class SlurmConfig(Strict):
+    """The spec's ``slurm:`` block: resources of one training job (one run).
+
+    Never part of RunConfig: where a run is trained does not change what it learns, so editing
+    these fields never invalidates a run directory.
+    """
+
+    partition: str | None = None
+    account: str | None = None
+    qos: str | None = None
+    gpus: NonNegInt = Field(1, description="GPUs per run (the paper-size update needs one)")
+    cpus_per_task: PosInt | None = Field(
+        None, description="None: train.n_envs + 2 (one core per env process, the learner, slack)")
+    mem_gb: float = Field(40.0, gt=0, description="paper size needs 26-29 GB host memory (ECOSYSTEM)")
+    time_min: PosInt = Field(24 * 60, description="per allocation; longer runs requeue and resume")
+    signal_delay_s: PosInt = Field(
+        300, description="USR2 this long before the limit; must cover one rollout + update + save")
+    max_requeues: NonNegInt = Field(
+        30, description="timeouts a run may take before submitit gives up (preemptions do not count)")
+    array_parallelism: PosInt = 256
+    extra: list[str] = Field(default_factory=list, description='sbatch flags, e.g. "--constraint=a100"')
+    setup: list[str] = Field(default_factory=list, description="shell lines run before the job")
+    env: dict[str, str] = Field(default_factory=dict, description="exported in the job")
+
+
+# --- the report: block (m3l.report) ---------------------------------------------------------
+
+class MAEFigureConfig(Strict):
+    task: str | None = Field(None, description="default: the spec's first task")
+    method: str = "m3l"
+    seed: int | None = Field(None, description="default: the spec's first seed")
+    samples: PosInt = 4
+
+
+class ReportConfig(Strict):
+    """The spec's ``report:`` block: what the report step reads and draws, never training."""
+
+    figures_dir: str = "figures"
+    frame_stack_spec: str | None = Field(None, description="spec of the frame-stack ablation, "
+                                         "relative to this spec's file")
+    env_figures: list[Literal[ENV_FIGURE_NAMES]] = Field(default_factory=lambda: list(ENV_FIGURE_NAMES))  # type: ignore[valid-type]
+    env_pad_resolution: Literal[8, 32] = 32
+    mae: MAEFigureConfig = Field(default_factory=MAEFigureConfig)
+    bootstrap_reps: PosInt = 2000
+    curve_bins: PosInt = 100
+    metric: Literal["success", "return"] = "success"
+
+    def config_hash(self) -> str:
+        return config_hash(self.model_dump(mode="json"))
+
+
+# --- the whole spec --------------------------------------------------------------------------
+
+class Spec(Strict):
+    experiment: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")]
+    tasks: Annotated[list[str], Field(min_length=1)]
+    methods: Annotated[list[str], Field(min_length=1)]
+    seeds: list[NonNegInt] | None = None
+    n_seeds: PosInt | None = None
+    train: TrainConfig = Field(default_factory=TrainConfig)
+    model: ModelConfig = Field(default_factory=ModelConfig)
+    env: EnvConfig = Field(default_factory=EnvConfig)
+    task_overrides: dict[str, TaskOverride] = Field(default_factory=dict)
+    # Where the runs train (resources of one SLURM job); never part of RunConfig.
+    slurm: SlurmConfig = Field(default_factory=SlurmConfig)
+
+    variants: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")], TaskOverride] = Field(
+        default_factory=dict, description="a swept axis: name -> train/model/env overrides")
+    eval: EvalConfig = Field(default_factory=EvalConfig)
+    report: ReportConfig = Field(default_factory=ReportConfig)
+
+    @model_validator(mode="after")
+    def _check(self) -> Spec:
+        for field, names, known in (("tasks", self.tasks, TASK_TABLE), ("methods", self.methods, METHODS),
+                                    ("task_overrides", list(self.task_overrides), TASK_TABLE)):
+            for name in names:
+                if name not in known:
+                    raise ValueError(f"{field}: unknown {field.rstrip('s').replace('_override', '')} "
+                                     f"{name!r}; known: {sorted(known)}")
+            if len(set(names)) != len(names):
+                raise ValueError(f"{field}: duplicate entries in {names}")
+        if self.seeds is not None and self.n_seeds is not None:
+            raise ValueError("give either seeds or n_seeds, not both")
+        if self.seeds is not None and len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds: duplicate entries in {self.seeds}")
+        for name in self.variants:
+            if name.startswith("seed"):
+                raise ValueError(f"variants: name {name!r} may not start with 'seed' (run directories end in seed<k>)")
+        for task in self.tasks:  # resolve now so that a bad override fails at load, not mid-sweep
+            for variant in self.variant_list:
+                self.resolve(task, self.methods[0], self.seed_list[0], variant)
+        return self
+
+    @property
+    def variant_list(self) -> list[str | None]:
+        return list(self.variants) or [None]
+
+    @property
+    def seed_list(self) -> list[int]:
+        if self.seeds is not None:
+            return list(self.seeds)
+        return list(range(self.n_seeds or 1))
+
+    def resolve(self, task: str, method: str, seed: int, variant: str | None = None) -> RunConfig:
+        """The RunConfig of one run; errors name the offending spec field."""
+        if variant is not None and variant not in self.variants:
+            raise ValueError(f"unknown variant {variant!r}; this spec has {sorted(self.variants)}")
+        sections: dict[str, dict[str, Any]] = {}
+        for name, model in (("train", TrainConfig), ("model", ModelConfig), ("env", EnvConfig)):
+            merged = copy.deepcopy(TASK_DEFAULTS.get(task, {}).get(name, {}))
+            merged.update(getattr(self, name).model_dump(exclude_unset=True))
+            override = self.task_overrides.get(task)
+            if override is not None:
+                merged.update(getattr(override, name))
+            varied = self.variants[variant] if variant is not None else None
+            if varied is not None:
+                merged.update(getattr(varied, name))
+            try:
+                sections[name] = model.model_validate(merged).model_dump()
+            except ValidationError as err:
+                where = name
+                if varied is not None and getattr(varied, name):
+                    where = f"variants.{variant}.{name}"
+                elif override and getattr(override, name):
+                    where = f"task_overrides.{task}.{name}"
+                raise ValueError(f"{where} (task {task}): {_messages(err, name)}") from None
+        return RunConfig(experiment=self.experiment, task=task, method=method, seed=seed, variant=variant,
+                         **sections)
+
+    def runs(self) -> list[RunConfig]:
+        return [self.resolve(t, m, s, v) for t in self.tasks for m in self.methods for v in self.variant_list
+                for s in self.seed_list]
+
+
+def _messages(err: ValidationError, prefix: str) -> str:
+    parts = []
+    for e in err.errors():
+        loc = ".".join(str(x) for x in (prefix, *e["loc"]))
+        msg = e["msg"].removeprefix("Value error, ")
+        parts.append(msg if msg.startswith(prefix + ".") else f"{loc}: {msg}")
+    return "; ".join(parts)
+
+
+class SpecError(ValueError):
+    """A spec that cannot be run; the message names every offending field."""

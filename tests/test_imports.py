@@ -1,0 +1,137 @@
+"""Imports inside m3l/ go one way: no module may reach itself through its own imports.
+
+A cycle works only while every import in it stays where it is (inside a function, under
+TYPE_CHECKING, below a definition); moving one line then breaks the package at import time. The
+graph therefore counts every ``import`` and ``from`` statement of a module, at module level, in
+functions and under ``if TYPE_CHECKING``, read with ``ast`` so that nothing is executed.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "m3l"
+
+
+def module_names() -> dict[str, Path]:
+    """Dotted name -> file of every module of the package (a package is its __init__.py)."""
+    out = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts.pop()
+        out[".".join(parts)] = path
+    return out
+
+
+def _known(name: str, modules: dict[str, Path]) -> str | None:
+    """The module ``name`` lands in: itself, or its longest prefix that is a module of ours."""
+    while name:
+        if name in modules:
+            return name
+        name = name.rpartition(".")[0]
+    return None
+
+
+def import_graph() -> dict[str, set[str]]:
+    modules = module_names()
+    graph: dict[str, set[str]] = {name: set() for name in modules}
+    for name, path in modules.items():
+        is_package = path.name == "__init__.py"
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            targets: list[str] = []
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    anchor = name.split(".")
+                    anchor = anchor[: len(anchor) - node.level + (1 if is_package else 0)]
+                    base = ".".join([*anchor, *([base] if base else [])])
+                # ``from m3l import aggregate`` imports the submodule; ``from m3l.x import f`` m3l.x.
+                targets = [f"{base}.{alias.name}" if f"{base}.{alias.name}" in modules else base
+                           for alias in node.names]
+            for target in targets:
+                hit = _known(target, modules)
+                if hit is not None and hit != name:
+                    graph[name].add(hit)
+    return graph
+
+
+def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """One cycle (a -> ... -> a) through every strongly connected component larger than one."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    components: list[set[str]] = []
+
+    def visit(node: str) -> None:  # Tarjan; the package has tens of modules, recursion is fine
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        on_stack.add(node)
+        for nxt in sorted(graph[node]):
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in on_stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            component = set()
+            while True:
+                top = stack.pop()
+                on_stack.discard(top)
+                component.add(top)
+                if top == node:
+                    break
+            if len(component) > 1:
+                components.append(component)
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+
+    cycles = []
+    for component in components:
+        start = min(component)
+        # breadth-first inside the component: the shortest way from start back to start
+        previous: dict[str, str] = {}
+        frontier, seen, end = [start], {start}, None
+        while frontier and end is None:
+            nxt_frontier = []
+            for node in frontier:
+                for nxt in sorted(graph[node] & component):
+                    if nxt == start:
+                        end = node
+                        break
+                    if nxt not in seen:
+                        seen.add(nxt)
+                        previous[nxt] = node
+                        nxt_frontier.append(nxt)
+                if end is not None:
+                    break
+            frontier = nxt_frontier
+        path = [start]
+        node = end
+        while node != start:
+            path.insert(1, node)
+            node = previous[node]
+        cycles.append([*path, start])
+    return cycles
+
+
+def test_the_graph_sees_the_package() -> None:
+    graph = import_graph()
+    assert "m3l.config" in graph and "m3l.envs.insertion" in graph
+    assert "m3l.config" in graph["m3l.spec"]
+
+
+def test_cycle_finder_reports_a_cycle() -> None:
+    assert find_cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c", "a"]]
+    assert find_cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_import_cycles_in_the_package() -> None:
+    cycles = find_cycles(import_graph())
+    assert not cycles, "import cycles in m3l/:\n" + "\n".join(" -> ".join(c) for c in cycles)
