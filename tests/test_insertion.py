@@ -245,7 +245,10 @@ def test_golden_physics_after_reset():
 
 
 # Measured with mujoco 3.3.7, native CCD off, 8x8 pads: update only for an intended physics change.
-GOLDEN = {"ncon": 22, "tactile_sum": 8.056595, "peg_pos": [-0.07760622, -0.08141626, 0.11587679]}
+# Changed deliberately (issue 12): the finger linkage equalities became near-rigid (solimp 0.9999),
+# so the pads no longer splay by 0.5-1.5 mrad and lie flat on the handle: more pad cells touch
+# (ncon 22 -> 28) and the grip's pressure spreads (tactile sum 8.06 -> 8.64).
+GOLDEN = {"ncon": 28, "tactile_sum": 8.637774, "peg_pos": [-0.07737376, -0.08147183, 0.11591972]}
 
 
 def test_every_peg_name_resolves():

@@ -41,7 +41,7 @@ PAD_HALF_THICKNESS = 0.003175
 BASE_KP = 100.0  # position servo gain of the base slides (N/m), as the release
 SENSOR_STANDOFF = 0.04  # the touch site sits 4 cm behind the pad face, looking at it
 BASE_HEIGHT = 0.3
-FINGERS = ("right", "left")
+FINGERS = ("right", "left")  # tactile channel order: right finger first (REFERENCE 4)
 DRIVER_JOINT = "right_outer_knuckle_joint"
 # Each finger joint as a multiple of the driver joint: the closed four-bar linkage.
 LINKAGE = {
@@ -52,7 +52,8 @@ LINKAGE = {
     "right_inner_finger_joint": -1.0,
     "left_inner_finger_joint": -1.0,
 }
-HANDLE_SIDES = 32  # polygon of the cylindrical handles: 0.08 mm from a true circle, 25% cheaper than 96  # tactile channel order: right finger first (REFERENCE 4)
+LINKAGE_SOLIMP = (0.9999, 0.9999, 0.001, 0.5, 2.0)  # near-rigid linkage: see _couple_linkage
+HANDLE_SIDES = 32  # polygon of the cylindrical handles: 0.08 mm from a true circle, 25% cheaper than 96
 
 PEG_RGBA = [0.95, 0.75, 0.1, 1.0]
 HANDLE_RGBA = [0.2, 0.45, 0.8, 1.0]
@@ -148,6 +149,12 @@ def _couple_linkage(spec: mujoco.MjSpec) -> None:
     robosuite couples the joints with soft tendons, which lets the fingertips tilt by ~20 degrees
     at closure; the real linkage keeps them parallel: inner knuckle = outer knuckle, inner finger =
     -outer knuckle, and both fingers mirror one driver joint.
+
+    The equalities must be near-rigid (impedance 0.9999, LINKAGE_SOLIMP): with MuJoCo's default
+    equality impedance (0.9-0.95) the grip's reaction torque opened the linkage by 0.5-1.5 mrad,
+    the pads splayed outwards at their tips, and against a rigid handle only the top 2-4 taxel
+    rows pressed (a band instead of the release's face-wide patch). The static violation scales
+    with (1 - d) / d, so 0.9999 makes it about 1000x smaller (below 0.01 mrad).
     """
     for joint, coef in LINKAGE.items():
         if joint == DRIVER_JOINT:
@@ -159,6 +166,7 @@ def _couple_linkage(spec: mujoco.MjSpec) -> None:
             objtype=mujoco.mjtObj.mjOBJ_JOINT,
             data=[0, coef, 0, 0, 0] + [0] * 6,
             solref=[0.005, 1.0],
+            solimp=list(LINKAGE_SOLIMP),
         )
     for joint in spec.joints:
         joint.damping = 0.05
