@@ -1,8 +1,11 @@
 # The experiment DAG: train -> evaluate -> aggregate -> claims / figures.
 #
-#   snakemake --cores 2 --config spec=experiments/smoke.yaml all     # every figure (the default spec)
-#   snakemake --cores 2 --config spec=experiments/paper.yaml all     # the paper (needs GPUs / a cluster)
-#   snakemake --cores 2 figures/generalization.pdf                   # one figure and what it needs
+#   snakemake all --cores 2 --config spec=experiments/smoke.yaml     # every figure (the default spec)
+#   snakemake all --cores 2 --config spec=experiments/paper.yaml     # the paper (needs GPUs / a cluster)
+#   snakemake figures/generalization.pdf --cores 2                   # one figure and what it needs
+#
+# Targets go before --config: it takes every following word as a key=value pair, so Snakemake 9
+# reads "--config spec=... all" as two config entries and no target.
 #
 # Config keys (all optional):
 #   spec          the experiment spec (default experiments/smoke.yaml). Its report.frame_stack_spec

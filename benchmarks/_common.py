@@ -1,12 +1,20 @@
-"""Shared set-up for the benchmarks: the paper's shapes and a learner without env processes.
+"""Shared set-up for the benchmarks: the paper's shapes, a learner without env processes, and
+the CPU that every figure is printed with.
 
 The learner is the real PPOMAE (real buffer, real ``train()``); only the rollout is synthetic,
 so the update and memory figures are those of training itself.
+
+The release's figures (``RELEASE`` here, and the constants of the env benchmarks) were measured
+for this project, not by the authors, on another 2-core VM of this kind whose CPU has AVX-512
+and AMX. Matmul-bound figures (updates, end-to-end training) depend on those instructions, so a
+ratio against the release mixes a code difference with a CPU difference unless both ran on the
+same CPU: :func:`machine_line` goes with every figure, so a reader can tell.
 """
 
 from __future__ import annotations
 
 import os
+import platform
 import resource
 import sys
 import time
@@ -22,10 +30,40 @@ from m3l.models.policy import M3LPolicy
 from m3l.spec import ModelConfig
 
 PAPER_MODEL = ModelConfig().model_dump()
-RELEASE = {  # the release on a 2-core CPU machine (issue 5 / ECOSYSTEM)
+RELEASE = {  # the release, measured for this project on another 2-core VM (AVX-512, AMX CPU)
     "update_s_per_64": 3.7, "update_s_per_512": 59.0, "update_peak_gb_512": 10.3,
     "train_env_steps_per_s": 1.69, "rollout_steps_per_s": 8.0, "paper_config_peak_gb": (26, 29),
 }
+
+
+CPU_FLAGS = ("avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
+RELEASE_MACHINE = ("release figures: measured for this project (not by the authors) on another "
+                   "2-core VM of this kind, whose CPU has AVX-512 and AMX; a ratio is like-for-like "
+                   "only where this machine's CPU is the same")
+
+
+def cpu_info() -> tuple[str, dict[str, bool]]:
+    """(CPU model, which of CPU_FLAGS it has): what decides matmul speed on a CPU-only VM."""
+    model, flags = "", set()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name" and not model:
+                    model = value.strip()
+                elif key.strip() == "flags":
+                    flags = set(value.split())
+                    break
+    except OSError:  # not Linux: the model only, flags unknown (reported as no)
+        pass
+    return model or platform.processor() or platform.machine(), {f: f in flags for f in CPU_FLAGS}
+
+
+def machine_line() -> str:
+    """One line naming this machine's CPU, cores and flags, printed with every benchmark figure."""
+    model, flags = cpu_info()
+    have = " ".join(f"{name}={'yes' if on else 'no'}" for name, on in flags.items())
+    return f"cpu: {model}; {os.cpu_count()} cores; {have}\n{RELEASE_MACHINE}"
 
 
 def paper_spaces(k: int = 4, num_tactile: int = 2, action_dim: int = 3) -> tuple[spaces.Dict, spaces.Box]:

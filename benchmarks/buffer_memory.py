@@ -11,7 +11,7 @@ peak is twice its storage; ours indexes the stored frames and makes no copy.
 from __future__ import annotations
 
 import numpy as np
-from _common import paper_spaces
+from _common import machine_line, paper_spaces
 from gymnasium import spaces
 from stable_baselines3.common.buffers import DictRolloutBuffer
 
@@ -37,6 +37,7 @@ def main() -> None:
         ("CompactDictRolloutBuffer, float16 taxels", CompactDictRolloutBuffer(STEPS, obs, act, "cpu", n_envs=N_ENVS, tactile_dtype="float16"), 1),
     ]
     base = obs_bytes(rows[0][1]) / PAPER_SAMPLES
+    print(machine_line())
     print(f"observations of {PAPER_SAMPLES} samples (8 envs x 4096), k=4, image 64x64x3, 2 x 3x32x32 taxels")
     print(f"{'layout':52s} {'B/sample':>9s} {'vs release':>10s} {'GB':>6s} {'peak GB':>8s}")
     for name, buf, peak_factor in rows:

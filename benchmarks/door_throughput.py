@@ -15,7 +15,9 @@ time in brackets). "CPU ms" is the median process CPU time per step (all threads
 included): it does not grow with other users' load the way wall time does. Actions are small
 random deltas; an episode that ends is reset untimed.
 Targets (issue 3): at least 1.5x the release's 9.9 steps/s vision+touch, and the pads and
-sensors at most 30% over the stock Door's step time.
+sensors at most 30% over the stock Door's step time. The release's figure was measured for this
+project (not by the authors) on another 2-core VM whose CPU has AVX-512 and AMX; the report names
+this machine's CPU.
 """
 
 from __future__ import annotations
@@ -29,11 +31,14 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 import robosuite
+from _common import machine_line
 from robosuite.controllers import load_composite_controller_config
 
 from m3l.envs.door import DOOR_YAW, INITIAL_QPOS, TRAIN_DOOR_XY, DoorEnv
 
-RELEASE_STEPS_PER_S = 9.9  # authors' release (robosuite 1.4.1 fork), vision+touch, 2-core machine
+# the authors' release (robosuite 1.4.1 fork), vision+touch, measured for this project on another
+# 2-core VM (AVX-512, AMX CPU)
+RELEASE_STEPS_PER_S = 9.9
 RELEASE_SPLIT_MS = {"physics": 26.0, "render": 64.0}
 STOCK = "stock robosuite Door, camera 64x64"
 
@@ -211,6 +216,7 @@ def report(steps: dict[str, dict[str, float]], resets: dict[str, float]) -> str:
         "reset (median):",
     ]
     lines += [f"  {name:52s} {1e3 * s:8.1f} ms" for name, s in resets.items()]
+    lines += ["", machine_line()]
     return "\n".join(lines)
 
 

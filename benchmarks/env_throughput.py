@@ -2,8 +2,10 @@
 
     python benchmarks/env_throughput.py [--task insertion door hand] [--steps 300]
 
-The release's figures were measured on the same kind of machine (2 cores, Mesa EGL): insertion
-~53 steps/s touch-only and ~8 steps/s vision+touch at 32x32 pads, 2.1-3.3 s per reset.
+The release's figures were measured for this project (not by the authors) on another 2-core VM
+of this kind (Mesa EGL) whose CPU has AVX-512 and AMX: insertion ~53 steps/s touch-only and ~8
+steps/s vision+touch at 32x32 pads, 2.1-3.3 s per reset. Rendering (llvmpipe) and physics run on
+the CPU, so every table is printed with this machine's CPU model and flags.
 Door and hand have their own scripts beside this one; ``--task`` runs them from here.
 """
 
@@ -19,6 +21,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
+from _common import machine_line
 
 RELEASE = {"touch": 53.0, "vision_and_touch": 8.0, "reset_s": 2.1}
 TARGET = {"touch": 2.0, "vision_and_touch": 5.0, "reset_s": 0.3}
@@ -27,6 +30,7 @@ TARGET = {"touch": 2.0, "vision_and_touch": 5.0, "reset_s": 0.3}
 def bench_insertion(steps: int, resets: int) -> None:
     from m3l.envs.insertion import _GRASP_CACHE, CONDITION_PEGS, InsertionEnv
 
+    print(machine_line())
     print(f"{'pads':>5} {'state_type':>17} {'steps/s':>8} {'x release':>9} {'target':>7} "
           f"{'reset cold s':>12} {'reset warm ms':>13}")
     for pads in (32, 8):

@@ -10,7 +10,9 @@ directly with one persistent renderer (multisampling off by default, a low-poly 
 
 The machine is shared, so the variants are interleaved step by step and the median step time is
 reported (steps/s from the mean step time in brackets). Targets (issue 4): at least 2x the
-release's 26.5 steps/s vision+touch, and at most 30% over the stock env's step time.
+release's 26.5 steps/s vision+touch, and at most 30% over the stock env's step time. The
+release's figure was measured for this project (not by the authors) on another 2-core VM whose
+CPU has AVX-512 and AMX; the report names this machine's CPU.
 """
 
 from __future__ import annotations
@@ -25,10 +27,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import gymnasium as gym
 import gymnasium_robotics
 import numpy as np
+from _common import machine_line
 
 from m3l.envs.hand import HandRotateEnv
 
-RELEASE_STEPS_PER_S = 26.5  # authors' release, vision+touch, on this kind of 2-core machine
+RELEASE_STEPS_PER_S = 26.5  # the release, vision+touch, measured on another 2-core VM (AVX-512, AMX)
 STOCK_ID = "HandManipulateBlockRotateZDense-v1"
 
 
@@ -114,6 +117,8 @@ def report(results: dict[str, dict[str, float]]) -> str:
          f"same 4x MSAA as stock {100 * (vt_aa / stock - 1):+.1f}%"),
         (f"touch sensors alone (vision+touch - vision): {1e3 * (vt - vision):+.2f} ms/step "
          f"= {100 * (vt - vision) / stock:+.1f}% of the stock step"),
+        "",
+        machine_line(),
     ]
     return "\n".join(lines)
 

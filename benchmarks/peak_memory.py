@@ -17,7 +17,7 @@ import itertools
 import time
 
 import torch as th
-from _common import RELEASE, fill_buffer, peak_rss_gb, synthetic_learner
+from _common import RELEASE, fill_buffer, machine_line, peak_rss_gb, synthetic_learner
 
 
 def main() -> None:
@@ -26,6 +26,7 @@ def main() -> None:
     p.add_argument("--tactile-dtype", default="float32")
     p.add_argument("--threads", type=int, default=None)
     a = p.parse_args()
+    print(machine_line())
     if a.threads:
         th.set_num_threads(a.threads)
     micro = a.micro_batch or None

@@ -2,7 +2,8 @@
 
 n_envs 2, rollout 256, batch 64, 10 epochs (40 minibatch updates per rollout), the paper's model,
 real subprocess envs (32x32 pads unless --pads 8). The release on a 2-core CPU: 1.69 env steps/s
-(rollouts 8 steps/s, 3.0 s per 64-sample update).
+(rollouts 8 steps/s, 3.0 s per 64-sample update), measured for this project (not by the authors)
+on another VM whose CPU has AVX-512 and AMX; the output names this machine's CPU and flags.
 
     python benchmarks/train_throughput.py --iterations 1
 """
@@ -13,7 +14,7 @@ import argparse
 import time
 
 import torch as th
-from _common import RELEASE
+from _common import RELEASE, machine_line
 
 from m3l.spec import parse_spec
 from m3l.train import build_model, make_training_env
@@ -27,6 +28,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--method", default="m3l")
     a = p.parse_args()
+    print(machine_line())
     if a.threads:
         th.set_num_threads(a.threads)
     cfg = parse_spec({

@@ -2,7 +2,9 @@
 
 One update = CNNs, MAE (masked encoder + full decoder) and PPO (unmasked encoder + transformer
 layer + MLPs) forward and backward, clipping, Adam step: ``PPOMAE.train()`` on a one-minibatch
-rollout. Release on a 2-core CPU: 3.7 s per 64 samples (17.3 samples/s), 59 s per 512.
+rollout. Release on a 2-core CPU: 3.7 s per 64 samples (17.3 samples/s), 59 s per 512, measured
+for this project (not by the authors) on another VM whose CPU has AVX-512 and AMX: matmul speed,
+hence this figure, depends on those, so the output names this machine's CPU and flags.
 
     python benchmarks/update_throughput.py                      # CPU, batch 64
     python benchmarks/update_throughput.py --device cuda --batch 512 --bf16
@@ -16,7 +18,7 @@ import resource
 import statistics
 
 import torch as th
-from _common import RELEASE, fill_buffer, peak_rss_gb, synthetic_learner, timed
+from _common import RELEASE, fill_buffer, machine_line, peak_rss_gb, synthetic_learner, timed
 
 
 def main() -> None:
@@ -32,6 +34,7 @@ def main() -> None:
     p.add_argument("--compare", action="store_true",
                    help="alternate ours / release-like in one process (same load), report both")
     a = p.parse_args()
+    print(machine_line())
     if a.threads:
         th.set_num_threads(a.threads)
     learner = synthetic_learner(1, a.batch, a.batch, device=a.device, bf16=a.bf16, micro_batch=a.micro_batch)

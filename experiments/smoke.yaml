@@ -2,7 +2,7 @@
 # errors are real) at a size that finishes on 2 CPU cores, so that every rule of the DAG runs for
 # real: train -> evaluate -> aggregate -> claims -> every figure. Numbers are meaningless.
 #
-#   snakemake --cores 2 --config spec=experiments/smoke.yaml all     (scripts/smoke_dag.sh)
+#   snakemake all --cores 2 --config spec=experiments/smoke.yaml     (scripts/smoke_dag.sh)
 #
 # Figures land under figures/ (report.figures_dir) as for the paper spec; results under
 # results/smoke/ and results/smoke_framestack/.
