@@ -7,7 +7,8 @@ this module, never the other way round, and loading a spec imports no stage.
 :mod:`m3l.spec` loads, merges and resolves spec files into these classes and re-exports them.
 
 Only ``train``/``model``/``env`` enter a run's resolved :class:`RunConfig` (what a run directory
-is bound to); ``eval``/``slurm``/``report`` never do, so editing them never invalidates a run.
+is bound to); ``eval``/``slurm``/``report``/``logging`` never do, so editing them never
+invalidates a run.
 """
 
 from __future__ import annotations
@@ -253,6 +254,27 @@ class ReportConfig(Strict):
         return config_hash(self.model_dump(mode="json"))
 
 
+# --- the logging: block (m3l.tracking) -----------------------------------------------------
+
+class WandbConfig(Strict):
+    """Weights & Biases for every training run of the spec (``pip install wandb``)."""
+
+    project: str
+    entity: str | None = None
+    group: str | None = Field(None, description="default: the experiment name")
+    tags: list[str] = Field(default_factory=list)
+    mode: Literal["online", "offline", "disabled"] = Field(
+        "online", description="WANDB_MODE in the environment overrides it")
+
+
+class LoggingConfig(Strict):
+    """The spec's ``logging:`` block: where training curves go besides train_log.csv. Never part
+    of RunConfig: watching a run does not change what it learns."""
+
+    tensorboard: bool = Field(True, description="event files in each run directory")
+    wandb: WandbConfig | None = Field(None, description="None: W&B is never imported")
+
+
 # --- the whole spec --------------------------------------------------------------------------
 
 class Spec(Strict):
@@ -272,6 +294,7 @@ class Spec(Strict):
         default_factory=dict, description="a swept axis: name -> train/model/env overrides")
     eval: EvalConfig = Field(default_factory=EvalConfig)
     report: ReportConfig = Field(default_factory=ReportConfig)
+    logging: LoggingConfig = Field(default_factory=LoggingConfig)
 
     @model_validator(mode="after")
     def _check(self) -> Spec:

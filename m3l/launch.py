@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import m3l.train
-from m3l.config import RunConfig, SlurmConfig, Spec
+from m3l.config import LoggingConfig, RunConfig, SlurmConfig, Spec
 from m3l.train import is_done
 
 
@@ -233,12 +233,14 @@ class TrainJob:
         self.grace_s = grace_s
         self.lock_wait_s = lock_wait_s
 
-    def __call__(self, cfg_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
+    def __call__(self, cfg_dict: dict[str, Any], run_dir: str,
+                 logging: dict[str, Any] | None = None) -> dict[str, Any]:
         train_run = m3l.train.train_run
         # raised by train_run(stop=...) after its checkpoint at the safe point
         interrupted = getattr(m3l.train, "TrainingInterrupted", _NeverRaised)
 
         cfg = RunConfig.model_validate(cfg_dict)
+        sinks = LoggingConfig.model_validate(logging) if logging is not None else None
         print(f"m3l: {cfg.run_id} -> {run_dir} (job {slurm_job_id()}, "
               f"restart {os.environ.get('SLURM_RESTART_COUNT', '0')})", file=sys.stderr, flush=True)
         # The lock wait covers a double spawn whose twin is still shutting down.
@@ -248,7 +250,7 @@ class TrainJob:
             stop = StopRequest(self.grace_s)
             stop.install()
             try:
-                return train_run(cfg, run_dir, progress=False, stop=stop.requested)
+                return train_run(cfg, run_dir, progress=False, stop=stop.requested, logging=sinks)
             except interrupted as err:
                 print(f"m3l: {err}; requeuing", file=sys.stderr, flush=True)
                 stop.hand_over()  # checkpoint saved: requeue now
@@ -301,6 +303,8 @@ def launch(runs: list[RunConfig], spec: Spec, args: argparse.Namespace,
 
 
     slurm = slurm or _slurm_of(spec)
+    logging = getattr(spec, "logging", None)  # the logging: block travels with each job
+    sinks = logging.model_dump(mode="json") if logging is not None else None
     if shutil.which("sbatch") is None:
         print("error: --launcher slurm needs SLURM's sbatch on PATH (run on the cluster's login node)",
               file=sys.stderr)
@@ -324,7 +328,8 @@ def launch(runs: list[RunConfig], spec: Spec, args: argparse.Namespace,
         executor.update_parameters(**_thaw(frozen))
         with executor.batch():
             jobs = [executor.submit(TrainJob(grace_s=grace), cfg.to_dict(),
-                                    str(cfg.run_dir(args.results_root).absolute())) for cfg in cfgs]
+                                    str(cfg.run_dir(args.results_root).absolute()),
+                                    sinks) for cfg in cfgs]
         submitted += list(zip(cfgs, jobs, strict=True))
     for cfg, job in submitted:
         print(f"{cfg.run_id}\tjob {job.job_id}\t{cfg.run_dir(args.results_root)}")

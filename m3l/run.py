@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[{i}/{len(runs)}] {cfg.run_id} -> {run_dir}", file=sys.stderr)
         try:  # one trainer per run dir: a second process would duplicate every log row
             with run_lock(run_dir):
-                train_run(cfg, run_dir, progress=not args.no_progress)
+                train_run(cfg, run_dir, progress=not args.no_progress, logging=spec.logging)
         except RunLockedError as err:
             print(f"error: {err}", file=sys.stderr)
             return 4

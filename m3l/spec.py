@@ -37,6 +37,7 @@ from m3l.config import (  # noqa: F401
     EnvConfig,
     EvalConfig,
     Int,
+    LoggingConfig,
     ModelConfig,
     NonNegInt,
     PosInt,
@@ -48,6 +49,7 @@ from m3l.config import (  # noqa: F401
     Strict,
     TaskOverride,
     TrainConfig,
+    WandbConfig,
     config_hash,
 )
 

@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 import torch as th
 import yaml
-from stable_baselines3.common.logger import configure as configure_logger
 from stable_baselines3.common.vec_env import VecNormalize
 from tqdm.auto import tqdm
 
@@ -40,7 +39,8 @@ from m3l.checkpoint import (  # build_policy, policy_kwargs: importable from her
 from m3l.envfactory import make_vec_env
 from m3l.methods import get_method
 from m3l.models.policy import M3LPolicy
-from m3l.spec import RunConfig, diff_configs
+from m3l.spec import LoggingConfig, RunConfig, diff_configs
+from m3l.tracking import log_iteration, make_logger
 
 LOG_COLUMNS = [
     "env_steps", "iteration", "episode_return", "episode_length", "success_rate", "rep_loss",
@@ -181,12 +181,15 @@ def _mean(values: Any) -> float:
 
 
 def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
-              stop: Callable[[], bool] | None = None) -> dict[str, Any]:
+              stop: Callable[[], bool] | None = None,
+              logging: LoggingConfig | None = None) -> dict[str, Any]:
     """Train (or resume, or skip if finished) one run into ``run_dir``; returns done.json's content.
 
     ``stop`` is polled after every update (the only point where the learning state is complete):
     when it returns True the run checkpoints there and raises :class:`TrainingInterrupted`, so a
     job that SLURM is about to end loses no finished iteration (m3l.launch.TrainJob uses it).
+    ``logging`` (the spec's ``logging:`` block) picks the curve sinks besides train_log.csv
+    (:mod:`m3l.tracking`: TensorBoard by default, W&B on request); it never changes training.
     """
     run_dir = prepare_run_dir(cfg, run_dir)
     if is_done(run_dir):
@@ -195,14 +198,16 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
         th.set_num_threads(cfg.train.torch_threads)
 
     env = make_training_env(cfg)
+    logger = None
     try:
         model = build_model(cfg, env)
-        model.set_logger(configure_logger(None, []))
         iteration, resumed_from = 0, None
         found = latest_valid_checkpoint(run_dir, cfg.config_hash())
         if found is not None:
             resumed_from, payload = found
             iteration = _restore(model, env, payload)
+        logger = make_logger(cfg, run_dir, logging, model.num_timesteps if found else None)
+        model.set_logger(logger)
         # Env i resets with base + i; the base is derived rather than the bare seed so that run
         # seeds never share env streams (seed 0's env 1 == seed 1's env 0 with seed + rank), and
         # it moves with the step so that a resumed run does not replay its first episodes.
@@ -234,7 +239,7 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
                 iteration += 1
                 steps = model.num_timesteps - before
                 s = model.train_stats
-                writer.writerow({
+                row = {
                     "env_steps": model.num_timesteps, "iteration": iteration,
                     "episode_return": _mean(ep["r"] for ep in model.ep_info_buffer),
                     "episode_length": _mean(ep["l"] for ep in model.ep_info_buffer),
@@ -242,9 +247,11 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
                     **{k: s.get(k, math.nan) for k in LOG_COLUMNS[5:15]},
                     "fps": steps / (t2 - t0), "rollout_fps": steps / (t1 - t0), "update_seconds": t2 - t1,
                     "wall_time": time.time() - start,
-                })
+                }
+                writer.writerow(row)
                 log_file.flush()
                 os.fsync(log_file.fileno())
+                log_iteration(logger, row, model.num_timesteps)
                 finished = model.num_timesteps >= total
                 if model.num_timesteps // every > last_ckpt // every or finished:
                     save_checkpoint(checkpoint_path(run_dir, model.num_timesteps), _capture(model, env, cfg, iteration))
@@ -271,4 +278,6 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
         atomic_write_json(run_dir / "done.json", summary)
         return summary
     finally:
+        if logger is not None:
+            logger.close()
         env.close()

@@ -1,0 +1,145 @@
+"""Where training curves go besides ``train_log.csv``: TensorBoard (always) and Weights & Biases.
+
+Both are sb3 ``KVWriter``s behind the model's own logger, so whatever PPOMAE records (the MAE and
+PPO losses under ``train/``) reaches them together with what the trainer records per iteration
+(``rollout/ep_rew_mean``, ``rollout/success_rate``, ``time/fps``...), at the env-step count.
+
+*TensorBoard.* The event files are written into the run directory itself, so that
+``tensorboard --logdir results/<experiment>`` names every run by its run id
+(``insertion/m3l/seed0``). sb3's ``tensorboard_log`` would make ``PPO_1``, ``PPO_2``... per
+``learn()`` call, i.e. a second run after every requeue; here a resumed process adds one more
+event file to the same directory and writes TensorBoard's purge marker at the checkpoint's step,
+so the iterations that the resume redoes replace the ones logged before the kill instead of
+drawing a second curve on top (as ``train_log.csv`` is truncated to the checkpoint).
+
+*W&B* (the spec's ``logging.wandb`` block) is imported only when configured. The run is named by
+its run id, grouped by experiment, and its id is fixed per run directory (``wandb_id`` in it,
+made on first use), so a requeued or resumed job continues the same W&B run (``resume="allow"``).
+``WANDB_MODE`` in the environment overrides the block's ``mode``. After a resume W&B keeps the
+values it already had for the redone steps (it never rewrites a step).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from stable_baselines3.common.logger import KVWriter, Logger, TensorBoardOutputFormat
+
+if TYPE_CHECKING:
+    from m3l.config import LoggingConfig, RunConfig, WandbConfig
+
+WANDB_ID_FILE = "wandb_id"
+
+# train_log.csv column -> logger key (train/* come from PPOMAE.train() itself)
+ITERATION_KEYS = {
+    "episode_return": "rollout/ep_rew_mean",
+    "episode_length": "rollout/ep_len_mean",
+    "success_rate": "rollout/success_rate",
+    "iteration": "time/iterations",
+    "fps": "time/fps",
+    "rollout_fps": "time/rollout_fps",
+    "update_seconds": "time/update_seconds",
+    "wall_time": "time/wall_time",
+}
+
+
+class ResumableTensorBoardFormat(TensorBoardOutputFormat):
+    """sb3's TensorBoard writer with ``purge_step``: on resume, older events at or after that step
+    are dropped by TensorBoard, so a redone iteration is drawn once."""
+
+    def __init__(self, folder: str | Path, purge_step: int | None = None) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(log_dir=str(folder), purge_step=purge_step)
+        self._is_closed = False
+
+
+class WandbFormat(KVWriter):
+    """Scalars to an open W&B run at the logger's step; ``close()`` finishes the run."""
+
+    def __init__(self, run: Any) -> None:
+        self.run = run
+
+    def write(self, key_values: dict[str, Any], key_excluded: dict[str, tuple[str, ...]], step: int = 0) -> None:
+        data = {}
+        for key, value in key_values.items():
+            excluded = key_excluded.get(key)
+            if excluded is not None and "wandb" in excluded:
+                continue
+            if isinstance(value, bool | int | float) or hasattr(value, "item"):
+                try:
+                    data[key] = float(value)
+                except (TypeError, ValueError):
+                    continue
+        if data:
+            self.run.log(data, step=int(step))
+
+    def close(self) -> None:
+        self.run.finish()
+
+
+def has_events(folder: str | Path) -> bool:
+    return any(Path(folder).glob("events.out.tfevents.*"))
+
+
+def wandb_run_id(run_dir: str | Path, cfg: RunConfig) -> str:
+    """The run directory's W&B id: made once (path, config hash, time), then read back, so every
+    job of this directory resumes the same W&B run and a new directory never does."""
+    from m3l.atomic import atomic_write_text
+
+    path = Path(run_dir) / WANDB_ID_FILE
+    if path.exists():
+        return path.read_text().strip()
+    seed = f"{Path(run_dir).resolve()}|{cfg.config_hash()}|{os.getpid()}|{os.times().elapsed}"
+    run_id = hashlib.sha256(seed.encode()).hexdigest()[:16]
+    atomic_write_text(path, run_id + "\n")
+    return run_id
+
+
+def start_wandb(cfg: RunConfig, run_dir: str | Path, wandb_cfg: WandbConfig) -> Any:
+    """``wandb.init`` for one training run (the only place that imports wandb)."""
+    try:
+        import wandb
+    except ImportError as err:
+        raise RuntimeError("the spec's logging.wandb block needs the wandb package: pip install wandb "
+                           "(or pip install -e .[wandb])") from err
+    kwargs: dict[str, Any] = {}
+    if not os.environ.get("WANDB_MODE"):  # the environment wins, as everywhere in W&B
+        kwargs["mode"] = wandb_cfg.mode
+    return wandb.init(
+        project=wandb_cfg.project, entity=wandb_cfg.entity, group=wandb_cfg.group or cfg.experiment,
+        tags=list(wandb_cfg.tags) or None, name=cfg.run_id, id=wandb_run_id(run_dir, cfg), resume="allow",
+        dir=str(run_dir), job_type="train",
+        config={**cfg.to_dict(), "run_id": cfg.run_id, "config_hash": cfg.config_hash()}, **kwargs,
+    )
+
+
+def make_logger(cfg: RunConfig, run_dir: str | Path, logging: LoggingConfig | None,
+                resumed_at: int | None) -> Logger:
+    """The sb3 logger of one run. ``resumed_at``: the step of the checkpoint being resumed (None
+    for a fresh start, whose earlier events, if any, are all purged)."""
+    run_dir = Path(run_dir)
+    tensorboard = True if logging is None else logging.tensorboard
+    formats: list[KVWriter] = []
+    if tensorboard:
+        purge = None
+        if has_events(run_dir):
+            purge = 0 if resumed_at is None else resumed_at + 1
+        formats.append(ResumableTensorBoardFormat(run_dir, purge))
+    if logging is not None and logging.wandb is not None:
+        formats.append(WandbFormat(start_wandb(cfg, run_dir, logging.wandb)))
+    return Logger(folder=str(run_dir), output_formats=formats)
+
+
+def log_iteration(logger: Logger, row: dict[str, Any], step: int) -> None:
+    """One train_log.csv row to the logger (with the ``train/`` stats PPOMAE recorded), then dump.
+    Empty statistics (no episode finished yet) are left out, as sb3 does."""
+    for column, key in ITERATION_KEYS.items():
+        value = row.get(column)
+        if value is not None and not (isinstance(value, float) and math.isnan(value)):
+            logger.record(key, value)
+    logger.dump(step=step)
