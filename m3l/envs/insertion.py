@@ -109,12 +109,22 @@ class InsertionEnv(gym.Env):
         pad_resolution: int = 32,
         render_mode: str | None = None,
         camera: str = "oblique",
+        start_range: float = START_RANGE,
+        hole_offset_range: Sequence[float] = HOLE_OFFSET_RANGE,
     ):
+        """``start_range`` and ``hole_offset_range`` default to the paper's (release's) placement.
+
+        They exist for curricula and for the CI learning test, which places the hole under the
+        gripper's start (``start_range=0, hole_offset_range=(0, 0)``): gripper x, y ~
+        U[-start_range, start_range], hole x, y ~ U[lo, hi). Any other value is an easier (or
+        harder) task than the paper's and is recorded as such in the run's config.
+        """
         self.state_type = check_choice("state_type", state_type, ("vision", "touch", "vision_and_touch"))
         self.condition = check_choice("condition", condition, CONDITIONS)
         self.pad_resolution = check_choice("pad_resolution", pad_resolution, PAD_RESOLUTIONS)
         self.render_mode = check_choice("render_mode", render_mode, (None, "rgb_array"))
         self.pegs = resolve_pegs(pegs) if pegs is not None else CONDITION_PEGS[condition]
+        self.start_range, self.hole_offset_range = _check_placement(start_range, hole_offset_range)
 
         self.model = build_spec(pad_resolution, ACTION_RANGES).compile()
         self.data = mujoco.MjData(self.model)
@@ -216,8 +226,8 @@ class InsertionEnv(gym.Env):
             self._activate(peg)
             self.peg = peg
         grasp = self._grasp(peg)
-        hole = self.np_random.uniform(*HOLE_OFFSET_RANGE, size=2)
-        start = np.array([*self.np_random.uniform(-START_RANGE, START_RANGE, size=2), 0.0])
+        hole = self.np_random.uniform(*self.hole_offset_range, size=2)
+        start = np.array([*self.np_random.uniform(-self.start_range, self.start_range, size=2), 0.0])
 
         m, d, ids = self.model, self.data, self.ids
         mujoco.mj_resetData(m, d)
@@ -282,6 +292,22 @@ class InsertionEnv(gym.Env):
         for renderer in self._renderers.values():
             renderer.close()
         self._renderers.clear()
+
+
+def _check_placement(start_range: float, hole_offset_range: Sequence[float]) -> tuple[float, tuple[float, float]]:
+    """Placement ranges must keep the gripper inside its action box and the hole on the floor."""
+    reach = float(ACTION_RANGES[0, 1])
+    if not isinstance(start_range, (int, float)) or not 0 <= start_range <= reach / 2:
+        raise ValueError(f"start_range={start_range!r} must be a number in [0, {reach / 2}] (m); the paper's is {START_RANGE}")
+    try:
+        lo, hi = (float(v) for v in hole_offset_range)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"hole_offset_range={hole_offset_range!r} must be two numbers [lo, hi] (m); the paper's is {list(HOLE_OFFSET_RANGE)}"
+        ) from None
+    if not -reach / 2 <= lo <= hi <= reach / 2:
+        raise ValueError(f"hole_offset_range={[lo, hi]} must satisfy {-reach / 2} <= lo <= hi <= {reach / 2} (m)")
+    return float(start_range), (lo, hi)
 
 
 _GRASP_CACHE: dict[tuple[int, str], GraspState] = {}
