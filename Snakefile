@@ -3,6 +3,7 @@
 #   snakemake all --cores 2 --config spec=experiments/smoke.yaml     # every figure (the default spec)
 #   snakemake all --cores 2 --config spec=experiments/paper.yaml     # the paper (needs GPUs / a cluster)
 #   snakemake figures/generalization.pdf --cores 2                   # one figure and what it needs
+#   snakemake videos --cores 2 --config spec=experiments/smoke.yaml  # MP4s of evaluated policies
 #
 # Targets go before --config: it takes every following word as a key=value pair, so Snakemake 9
 # reads "--config spec=... all" as two config entries and no target.
@@ -16,6 +17,7 @@
 #   launcher      how to start a Python module (default "<this interpreter> -m"; tests add fake
 #                 tasks with "python tests/with_fakes.py")
 #   preload       a Python file executed before the spec is read (tests: registers fake tasks)
+#   video_episodes  episodes per checkpoint and condition for the videos target (default 1)
 #
 # Reliability (ECOSYSTEM, Snakemake traps):
 # * A train job declares only its run's done.json, which m3l.train writes atomically after the
@@ -54,6 +56,7 @@ def _spec_path(value):
 SPEC_PATH = _spec_path(config.get("spec", "experiments/smoke.yaml"))
 ROOT = str(config.get("results_root", "results")).rstrip("/")
 LAUNCH = config.get("launcher", f"{sys.executable} -m")
+VIDEO_EPISODES = int(config.get("video_episodes", 1))
 SPEC = load_spec(SPEC_PATH)
 FIG = str(config.get("figures_dir") or rp.report_config(SPEC).figures_dir).rstrip("/")
 MAIN = SPEC.experiment
@@ -192,3 +195,31 @@ rule figure:
     shell:
         "{params.launch} m3l.report {params.spec} --stage figures --figure {wildcards.name} "
         "--results-root {params.root} --figures-dir {params.fig}"
+
+
+# Not part of `all`: MP4s of the evaluated checkpoints of every run of the main spec (m3l.video),
+# videos/index.csv last; rerun when the run's config or the eval block changes.
+rule videos:
+    input:
+        [f"{ROOT}/{r}/videos/index.csv" for r in run_dirs(MAIN)],
+
+
+rule video:
+    input:
+        f"{ROOT}/{{run}}/done.json",
+    output:
+        f"{ROOT}/{{run}}/videos/index.csv",
+    params:
+        config_hash=lambda w: RUNS[w.run][1].config_hash(),
+        eval_hash=lambda w: RUNS[w.run][2],
+        episodes=VIDEO_EPISODES,
+        spec=lambda w: RUNS[w.run][0],
+        run_id=lambda w: RUNS[w.run][1].run_id,
+        launch=LAUNCH,
+        root=ROOT,
+    threads: 1
+    log:
+        f"{ROOT}/logs/{{run}}/video.log",
+    shell:
+        "{params.launch} m3l.evaluate {params.spec} --run {params.run_id} --results-root {params.root} "
+        "--video {params.episodes} > {log} 2>&1"

@@ -2,6 +2,7 @@
 
     python -m m3l.run SPEC --stage eval [--run task/method/seedK]   (the documented command)
     python -m m3l.evaluate SPEC [--run ...]                          (the same, standalone)
+    python -m m3l.evaluate SPEC --video N [--run ...]                (MP4s instead, see below)
 
 For every run of the spec: the last ``eval.checkpoints`` checkpoints (paper: 4, spaced 1e5 env
 steps) x ``eval.episodes`` episodes (paper: 25) in every condition of ``eval.conditions`` (the
@@ -20,6 +21,10 @@ Outputs, written atomically into the run directory:
   plus frame_stack, deterministic and episode_seed;
 * ``eval.json``: provenance: git commit and dirty flag, package versions, the spec hash, the
   run's resolved-config hash, the evaluation settings and the sha256 of every checkpoint used.
+
+``--video N`` records instead of evaluating: the first N episodes of every evaluated checkpoint
+and condition as MP4 (:mod:`m3l.video`: camera view beside the tactile maps, return and success in
+the caption) into ``videos/step_<N>/<condition>_ep<k>.mp4``, and ``videos/index.csv`` last.
 """
 
 from __future__ import annotations
@@ -41,10 +46,11 @@ from typing import Any
 import numpy as np
 
 import m3l
+from m3l import video
 from m3l.atomic import atomic_write_json, atomic_write_text
 from m3l.checkpoint import CheckpointError, list_checkpoints, load_policy
 from m3l.config import CONDITIONS, EvalConfig, RunConfig, Spec, SpecError, config_hash
-from m3l.envfactory import make_env
+from m3l.envfactory import get_task, make_env
 from m3l.spec import load_spec, select
 
 EVAL_FILE, PROVENANCE_FILE = "eval.csv", "eval.json"
@@ -135,6 +141,18 @@ def run_episode(policy: Any, env: Any, seed: int, deterministic: bool) -> tuple[
     return total, bool(info.get("is_success", False)), length
 
 
+def checked_policy(cfg: RunConfig, path: Path, device: str) -> Any:
+    """The policy of a checkpoint, refused if it was trained from another config than ``cfg``."""
+    try:
+        policy, stored = load_policy(path, device)
+    except CheckpointError as err:
+        raise EvalError(f"run {cfg.run_id}: {err}") from err
+    if stored.config_hash() != cfg.config_hash():
+        raise EvalError(f"run {cfg.run_id}: {path} was trained with config {stored.config_hash()}, "
+                        f"the spec now resolves to {cfg.config_hash()}; retrain or restore the spec")
+    return policy
+
+
 # --- one run ----------------------------------------------------------------------------------------
 
 def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | None = None, *,
@@ -153,13 +171,7 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
     envs = {c: make_env(cfg.task, cfg, cfg.seed, c) for c in eval_cfg.conditions}
     try:
         for path in checkpoints:
-            try:
-                policy, stored = load_policy(path, eval_cfg.device)
-            except CheckpointError as err:
-                raise EvalError(f"run {cfg.run_id}: {err}") from err
-            if stored.config_hash() != cfg.config_hash():
-                raise EvalError(f"run {cfg.run_id}: {path} was trained with config {stored.config_hash()}, "
-                                f"the spec now resolves to {cfg.config_hash()}; retrain or restore the spec")
+            policy = checked_policy(cfg, path, eval_cfg.device)
             step = int(path.stem.split("_")[1])
             used.append({"file": str(path.relative_to(run_dir)), "step": step, "sha256": sha256_file(path)})
             for condition, env in envs.items():
@@ -233,6 +245,71 @@ def _up_to_date(run_dir: Path, cfg: RunConfig, eval_cfg: EvalConfig) -> bool:
     return data.get("config_hash") == cfg.config_hash() and data.get("eval_hash") == eval_cfg.config_hash()
 
 
+# --- videos -------------------------------------------------------------------------------------------
+
+def record_run_videos(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig, episodes: int,
+                      log: Any = sys.stderr) -> Path:
+    """MP4s of the first ``episodes`` evaluation episodes of each evaluated checkpoint and
+    condition of one run (:mod:`m3l.video`); returns ``videos/index.csv``, written last.
+
+    Episode k is reset with the seed of eval.csv's episode k, so with deterministic actions the
+    video shows the very episode that the tables count.
+    """
+    import torch as th
+
+    if episodes < 1:
+        raise ValueError(f"videos need at least one episode, got {episodes}")
+    run_dir = Path(run_dir)
+    out_dir = run_dir / video.VIDEO_DIR
+    checkpoints = select_checkpoints(cfg.run_id, run_dir, eval_cfg.checkpoints, eval_cfg.require_done)
+    if cfg.train.torch_threads:
+        th.set_num_threads(cfg.train.torch_threads)
+    n_sensors = get_task(cfg.task).num_tactile
+    rows: list[dict[str, Any]] = []
+    envs = {c: make_env(cfg.task, cfg, cfg.seed, c) for c in eval_cfg.conditions}
+    try:
+        for path in checkpoints:
+            policy = checked_policy(cfg, path, eval_cfg.device)
+            step = int(path.stem.split("_")[1])
+            for condition, env in envs.items():
+                for k in range(episodes):
+                    seed = episode_seed(eval_cfg.seed, cfg.seed, condition, k)
+                    ep = video.record_episode(policy, env, seed, eval_cfg.deterministic)
+                    title = f"{cfg.run_id}  step {step}  {condition} #{k}"
+                    file = video.write_mp4(out_dir / f"step_{step}" / f"{condition}_ep{k}.mp4",
+                                           video.episode_frames(ep, n_sensors, title))
+                    rows.append({"checkpoint_step": step, "condition": condition, "episode": k,
+                                 "episode_seed": seed, "return": ep.total, "success": ep.success,
+                                 "length": len(ep.rewards), "frames": len(ep.images),
+                                 "file": str(file.relative_to(run_dir))})
+                    print(f"{cfg.run_id} step {step} {condition} #{k}: return {ep.total:.4g}, "
+                          f"success {ep.success} -> {file}", file=log)
+    finally:
+        for env in envs.values():
+            env.close()
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, video.INDEX_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    index = out_dir / video.INDEX_FILE
+    atomic_write_text(index, buffer.getvalue())
+    return index
+
+
+def record_videos(spec: Spec, runs: list[RunConfig], results_root: str | Path, episodes: int) -> list[Path]:
+    """:func:`record_run_videos` for each run; failures are collected, as in :func:`evaluate_spec`."""
+    eval_cfg, written, errors = spec_eval_config(spec), [], []
+    for i, cfg in enumerate(runs, 1):
+        print(f"[{i}/{len(runs)}] videos of {cfg.run_id}", file=sys.stderr)
+        try:
+            written.append(record_run_videos(cfg, cfg.run_dir(results_root), eval_cfg, episodes))
+        except EvalError as err:
+            errors.append(str(err))
+    if errors:
+        raise EvalError("; ".join(errors))
+    return written
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--skip-evaluated", action="store_true",
                         help="skip runs whose eval.json matches the current config and eval block")
@@ -245,13 +322,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--run", action="append", metavar="ID", help="task/method/seedK; repeatable")
     parser.add_argument("--results-root", type=Path, default=Path("results"))
     add_arguments(parser)
+    parser.add_argument("--video", type=int, metavar="N", default=None,
+                        help="instead of evaluating, record the first N evaluation episodes of every "
+                             "checkpoint and condition as MP4 into RUN_DIR/videos/ (m3l.video)")
     args = parser.parse_args(argv)
+    if args.video is not None and args.video < 1:
+        parser.error("--video N needs N >= 1")
     try:
         if not args.spec.is_file():
             raise SpecError(f"spec file {args.spec} does not exist")
         spec = load_spec(args.spec)
         runs = select(spec.runs(), args.run)
-        evaluate_spec(spec, runs, args.results_root, args.skip_evaluated)
+        if args.video is not None:
+            record_videos(spec, runs, args.results_root, args.video)
+        else:
+            evaluate_spec(spec, runs, args.results_root, args.skip_evaluated)
     except (SpecError, EvalError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
