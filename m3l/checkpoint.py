@@ -4,15 +4,28 @@ A checkpoint is written to a temp file in the same directory, fsynced, then ``os
 ``step_<N>.pt``: a kill leaves either the old set of files or the new one, never a truncated
 ``step_<N>.pt``. Loading validates format, completeness and the step count, and resumption falls
 back to the previous checkpoint when the newest one is unreadable (ECOSYSTEM: SB3 writes in place).
+
+Checkpoints are shared (a cluster's results tree, a colleague's run), and unpickling runs whatever
+a pickle names, so files are read with ``torch.load(weights_only=True)``: tensors, numbers,
+strings and containers only. The few other objects a resume needs (numpy RNG states and running
+statistics, gymnasium spaces) are written as tagged dicts of tensors and rebuilt on load;
+:func:`save_checkpoint` refuses anything else, so every file it writes is one it can read.
+Files of the older ``m3l-checkpoint-v1`` format pickled those objects; ``python -m
+m3l.checkpoint --upgrade-trusted PATH...`` rewrites ones you trust.
 """
 
 from __future__ import annotations
 
+import argparse
+import pickle
 import re
+import sys
 import warnings
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from gymnasium import spaces
 
@@ -21,7 +34,8 @@ from m3l.config import RunConfig
 from m3l.methods import get_method
 from m3l.models.policy import M3LPolicy
 
-FORMAT = "m3l-checkpoint-v1"
+FORMAT = "m3l-checkpoint-v2"
+LEGACY_FORMAT = "m3l-checkpoint-v1"  # pickled numpy arrays and spaces: loadable only when trusted
 REQUIRED = ("format", "config", "config_hash", "num_timesteps", "policy", "optimizers", "vecnormalize",
             "rng", "spaces", "complete")
 STEP_RE = re.compile(r"^step_(\d+)\.pt$")
@@ -29,6 +43,69 @@ STEP_RE = re.compile(r"^step_(\d+)\.pt$")
 
 class CheckpointError(RuntimeError):
     pass
+
+
+# --- a payload of tensors, numbers, strings and containers ----------------------------------------
+
+_ARRAY, _SPACE = "__m3l_ndarray__", "__m3l_space__"
+_PLAIN = (torch.Tensor, int, float, str, bytes, bool, type(None), torch.Size, torch.dtype)
+
+
+def _encode(obj: Any, where: str = "payload") -> Any:
+    """``obj`` with numpy values and gymnasium spaces as tagged dicts; unchanged objects are kept
+    as they are (state dicts keep their ``_metadata``)."""
+    if isinstance(obj, np.ndarray | np.generic):  # first: np.float64 is also a float
+        arr = np.asarray(obj)
+        if arr.dtype.kind not in "biuf":
+            raise CheckpointError(f"{where}: a numpy array of dtype {arr.dtype} cannot be stored safely")
+        return {_ARRAY: torch.from_numpy(np.array(arr, order="C", copy=True)), "dtype": arr.dtype.str,
+                "scalar": isinstance(obj, np.generic)}
+    if isinstance(obj, _PLAIN):
+        return obj
+    if isinstance(obj, spaces.Box):
+        return {_SPACE: "Box", "low": _encode(obj.low), "high": _encode(obj.high), "dtype": obj.dtype.str}
+    if isinstance(obj, spaces.Discrete):
+        return {_SPACE: "Discrete", "n": int(obj.n), "start": int(obj.start)}
+    if isinstance(obj, spaces.Dict):
+        return {_SPACE: "Dict", "spaces": {k: _encode(v, f"{where}.{k}") for k, v in obj.spaces.items()}}
+    if isinstance(obj, dict):
+        items = {k: _encode(v, f"{where}.{k}") for k, v in obj.items()}
+        if all(items[k] is v for k, v in obj.items()):
+            return obj
+        return OrderedDict(items) if isinstance(obj, OrderedDict) else items
+    if isinstance(obj, list | tuple):
+        seq = [_encode(v, f"{where}[{i}]") for i, v in enumerate(obj)]
+        if all(a is b for a, b in zip(seq, obj, strict=True)):
+            return obj
+        return type(obj)(seq) if type(obj) in (list, tuple) else tuple(seq)
+    raise CheckpointError(f"{where}: a {type(obj).__module__}.{type(obj).__qualname__} cannot be stored "
+                          "safely (tensors, numbers, strings, containers, numpy arrays and Box/Discrete/"
+                          "Dict spaces only)")
+
+
+def _decode(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        if _ARRAY in obj:
+            arr = obj[_ARRAY].numpy().astype(np.dtype(obj["dtype"]), copy=True)
+            return arr[()] if obj["scalar"] else arr
+        if _SPACE in obj:
+            kind = obj[_SPACE]
+            if kind == "Box":
+                low, high = _decode(obj["low"]), _decode(obj["high"])
+                return spaces.Box(low, high, low.shape, np.dtype(obj["dtype"]))
+            if kind == "Discrete":
+                return spaces.Discrete(obj["n"], start=obj["start"])
+            if kind == "Dict":
+                return spaces.Dict({k: _decode(v) for k, v in obj["spaces"].items()})
+            raise CheckpointError(f"unknown space kind {kind!r}")
+        items = {k: _decode(v) for k, v in obj.items()}
+        if all(items[k] is v for k, v in obj.items()):
+            return obj
+        return OrderedDict(items) if isinstance(obj, OrderedDict) else items
+    if isinstance(obj, list | tuple):
+        seq = [_decode(v) for v in obj]
+        return obj if all(a is b for a, b in zip(seq, obj, strict=True)) else type(obj)(seq)
+    return obj
 
 
 def checkpoint_path(run_dir: str | Path, step: int) -> Path:
@@ -42,7 +119,8 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     missing = [k for k in REQUIRED if k not in payload]
     if missing:
         raise CheckpointError(f"checkpoint payload lacks {missing}")
-    atomic_write_bytes(path, lambda f: torch.save(payload, f))
+    safe = _encode(payload)
+    atomic_write_bytes(path, lambda f: torch.save(safe, f))
     return path
 
 
@@ -50,12 +128,17 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     """Load and validate; raises CheckpointError on anything a resume could not use."""
     path = Path(path)
     try:
-        # Our own files: they hold numpy RNG states and gymnasium spaces, not only tensors.
-        payload = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as err:  # truncated zip, bad pickle, missing file
-        raise CheckpointError(f"{path}: unreadable ({type(err).__name__}: {err})") from err
+        # weights_only: a pickle that names any other callable or class is refused, never run
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # truncated zip, bad or unsafe pickle, missing file
+        hint = ""
+        if isinstance(err, pickle.UnpicklingError):
+            hint = (f"; it names objects a safe load refuses. A {LEGACY_FORMAT} file of your own can be "
+                    "rewritten with: python -m m3l.checkpoint --upgrade-trusted PATH")
+        raise CheckpointError(f"{path}: unreadable ({type(err).__name__}: {err}){hint}") from err
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not an {FORMAT} file")
+    payload = _decode(payload)
     missing = [k for k in REQUIRED if k not in payload]
     if missing or payload.get("complete") is not True:
         raise CheckpointError(f"{path}: incomplete checkpoint (missing {missing})")
@@ -115,3 +198,31 @@ def load_policy(path: str | Path, device: str | torch.device = "cpu") -> tuple[M
     policy.load_state_dict(payload["policy"])
     policy.set_training_mode(False)
     return policy, cfg
+
+
+def upgrade_trusted(path: str | Path) -> Path:
+    """Rewrite a :data:`LEGACY_FORMAT` checkpoint as a safe one. This unpickles the file, which can
+    run code: call it only on files you wrote yourself."""
+    path = Path(path)
+    payload = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(payload, dict) or payload.get("format") != LEGACY_FORMAT:
+        raise CheckpointError(f"{path}: not an {LEGACY_FORMAT} file")
+    save_checkpoint(path, {k: v for k, v in payload.items() if k not in ("format", "complete")})
+    load_checkpoint(path)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m m3l.checkpoint", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--upgrade-trusted", nargs="+", type=Path, required=True, metavar="PATH",
+                        help=f"{LEGACY_FORMAT} files or run directories to rewrite (unpickles them)")
+    args = parser.parse_args(argv)
+    for target in args.upgrade_trusted:
+        for path in list_checkpoints(target) if target.is_dir() else [target]:
+            print(upgrade_trusted(path))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
