@@ -1,5 +1,7 @@
 import os
+import subprocess
 import sys
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -20,3 +22,20 @@ TINY_MODEL = {"dim": 16, "depth": 1, "heads": 2, "mlp_dim": 32, "decoder_dim": 1
 @pytest.fixture
 def tiny_model() -> dict:
     return dict(TINY_MODEL)
+
+
+@pytest.fixture(scope="session")
+def slurm_packages() -> None:
+    """Debian's Slurm and MUNGE, installed (tests/slurm/install.sh) once per session, before the
+    first test that asks for them: no test may pass only because another one ran first. Skips,
+    with the reason, where the daemons cannot run: not Linux, no root or apt-get, M3L_SKIP_SLURM=1.
+    """
+    if os.environ.get("M3L_SKIP_SLURM") == "1":
+        pytest.skip("M3L_SKIP_SLURM=1")
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the SLURM checks need Linux (slurmctld/slurmd/munged)")
+    script = Path(__file__).resolve().parent / "slurm" / "install.sh"
+    inst = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=900, check=False)
+    if inst.returncode == 3:
+        pytest.skip(f"SLURM daemons cannot run here: {inst.stderr.strip()}")
+    assert inst.returncode == 0, f"installing slurm-wlm/munge failed:\n{inst.stderr[-3000:]}"

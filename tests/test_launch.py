@@ -80,7 +80,10 @@ def test_extra_flags():
         parse_extra_flags(["-C a100"])
 
 
-def test_sbatch_script_that_submitit_writes(tmp_path):
+def test_sbatch_script_that_submitit_writes(tmp_path, monkeypatch):
+    # Writing the script needs no SLURM, but submitit's executor refuses to exist without an
+    # srun on PATH; pretend one is there, so the test passes where Slurm was never installed.
+    monkeypatch.setattr(submitit.slurm.slurm.SlurmExecutor, "affinity", classmethod(lambda cls: 1))
     run = paper_spec().runs()[0]
     slurm = SlurmConfig(extra=["--constraint=h100"], setup=["module load cuda"], signal_delay_s=240)
     executor = submitit.AutoExecutor(folder=tmp_path / "%j", cluster="slurm", slurm_max_num_timeout=30)

@@ -72,9 +72,10 @@ def test_one_colour_per_method_across_figures():
     base = fr.plot_baselines(curves(methods=methods))
     bar_colours = [to_rgb(b.get_facecolor()) for b in bars(gen.axes[0])]
     line_colours = [to_rgb(line.get_color()) for line in base.axes[0].get_lines()]
-    expected = [fr.METHOD_PALETTE[m] for m in methods]
-    assert bar_colours == pytest.approx(expected)
-    assert line_colours == pytest.approx(expected)
+    # flat lists of channels: pytest.approx rejects nested sequences (pytest >= 9)
+    expected = [c for m in methods for c in to_rgb(fr.METHOD_PALETTE[m])]
+    assert [c for rgb in bar_colours for c in rgb] == pytest.approx(expected)
+    assert [c for rgb in line_colours for c in rgb] == pytest.approx(expected)
 
 
 def test_baselines_figure(tmp_path):

@@ -69,16 +69,7 @@ class Cluster:
 
 
 @pytest.fixture(scope="module")
-def cluster():
-    if os.environ.get("M3L_SKIP_SLURM") == "1":
-        pytest.skip("M3L_SKIP_SLURM=1")
-    if not sys.platform.startswith("linux"):
-        pytest.skip("the SLURM checks need Linux (slurmctld/slurmd/munged)")
-    inst = subprocess.run(["bash", str(SCRIPTS / "install.sh")], capture_output=True, text=True,
-                          timeout=900, check=False)
-    if inst.returncode == 3:
-        pytest.skip(f"SLURM daemons cannot run here: {inst.stderr.strip()}")
-    assert inst.returncode == 0, f"installing slurm-wlm/munge failed:\n{inst.stderr[-3000:]}"
+def cluster(slurm_packages: None):
     # A short path: the MUNGE socket lives inside it (unix socket paths are limited to 107 bytes).
     state = Path(tempfile.mkdtemp(prefix="m3l-slurm-", dir="/tmp"))
     env = {**os.environ, "SLURM_CONF": str(state / "slurm.conf"), "OMP_NUM_THREADS": "1",
