@@ -134,4 +134,6 @@ def test_cycle_finder_reports_a_cycle() -> None:
 
 def test_no_import_cycles_in_the_package() -> None:
     cycles = find_cycles(import_graph())
-    assert not cycles, "import cycles in m3l/:\n" + "\n".join(" -> ".join(c) for c in cycles)
+    assert not cycles, ("import cycles in m3l/ (one per group of modules that reach each other; "
+                        "the schema belongs in m3l.config, which imports no stage):\n"
+                        + "\n".join(" -> ".join(c) for c in cycles))
