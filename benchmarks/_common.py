@@ -77,7 +77,7 @@ def paper_spaces(k: int = 4, num_tactile: int = 2, action_dim: int = 3) -> tuple
 def synthetic_learner(
     n_envs: int, rollout: int, batch: int, *, model: dict | None = None, device: str = "cpu",
     bf16: bool = False, micro_batch: int | None = None, tactile_dtype: str = "float32",
-    n_epochs: int = 1, buffer_class: type = CompactDictRolloutBuffer,
+    n_epochs: int = 1, buffer_class: type = CompactDictRolloutBuffer, compile: bool = False,
 ) -> PPOMAE:
     obs_space, act_space = paper_spaces()
     kwargs = {"rollout_buffer_kwargs": {"tactile_dtype": tactile_dtype, "seed": 0}} \
@@ -86,7 +86,7 @@ def synthetic_learner(
         M3LPolicy, None, _init_setup_model=False, n_steps=rollout // n_envs, batch_size=batch,
         n_epochs=n_epochs, learning_rate=1e-4, seed=0, device=device,
         policy_kwargs={"model": model or PAPER_MODEL}, rollout_buffer_class=buffer_class,
-        micro_batch=micro_batch, amp_dtype=th.bfloat16 if bf16 else None, **kwargs,
+        micro_batch=micro_batch, amp_dtype=th.bfloat16 if bf16 else None, compile=compile, **kwargs,
     )
     learner.observation_space, learner.action_space, learner.n_envs = obs_space, act_space, n_envs
     learner._setup_model()

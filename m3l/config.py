@@ -81,7 +81,10 @@ class TrainConfig(Strict):
     )
     tactile_dtype: Literal["float32", "float16"] = "float32"
     device: str = "auto"
-    amp: Literal["none", "bf16"] = "none"
+    amp: Literal["none", "bf16"] = Field(
+        "none", description="bf16: autocast the CNNs and transformers (update and rollout), CPU or GPU; "
+        "fp32 weights, Adam, heads and losses. Pays only on GPUs and CPUs with AVX-512-BF16/AMX"
+    )
     torch_threads: PosInt | None = None
 
     @model_validator(mode="after")

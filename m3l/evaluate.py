@@ -178,7 +178,7 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
                 t0 = time.time()
                 for episode in range(eval_cfg.episodes):
                     seed = episode_seed(eval_cfg.seed, cfg.seed, condition, episode)
-                    with th.no_grad():
+                    with th.inference_mode():
                         ret, success, length = run_episode(policy, env, seed, eval_cfg.deterministic)
                     rows.append({"task": cfg.task, "method": cfg.method, "seed": cfg.seed,
                                  "checkpoint_step": step, "condition": condition, "episode": episode,
@@ -201,6 +201,8 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
         "run_id": cfg.run_id, "task": cfg.task, "method": cfg.method, "seed": cfg.seed,
         "experiment": cfg.experiment, "config_hash": cfg.config_hash(), "spec_hash": spec_digest,
         "eval": eval_cfg.model_dump(mode="json"), "eval_hash": eval_cfg.config_hash(),
+        # The checkpoints were trained at this precision; the evaluation forward always runs fp32.
+        "train_precision": {"amp": cfg.train.amp}, "eval_precision": "fp32",
         "checkpoints": used, "n_rows": len(rows), "git": git_state(), "packages": package_versions(),
         "host": platform.node(), "seconds": round(time.time() - started, 2),
         "finished_at": datetime.datetime.now(datetime.UTC).isoformat(),

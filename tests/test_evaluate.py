@@ -82,6 +82,7 @@ def test_evaluation_writes_one_row_per_episode_and_provenance(trained, capsys):
     prov = json.loads((run_dir / "eval.json").read_text())
     assert prov["config_hash"] == cfg.config_hash() and prov["spec_hash"] == ev.spec_hash(spec)
     assert prov["eval"]["deterministic"] is True and prov["eval"]["episodes"] == 3
+    assert prov["train_precision"] == {"amp": cfg.train.amp} and prov["eval_precision"] == "fp32"
     assert set(prov["git"]) >= {"commit", "dirty"}
     assert prov["packages"]["torch"] and prov["packages"]["stable-baselines3"]
     for entry in prov["checkpoints"]:

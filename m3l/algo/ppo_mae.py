@@ -8,6 +8,16 @@ gradient at twice the CNN cost.
 ``update="separate"`` (the hand variant, paper n = 16): n MAE steps with their own Adam (no
 clipping) on consecutive chunks of the minibatch, then one PPO step with the policy optimizer.
 
+``amp_dtype=torch.bfloat16`` (``train.amp: bf16``) autocasts the CNNs, the encoder, the decoder
+and the policy's transformer layer in the update and in the rollout forward, on CPU as on GPU;
+weights, gradients and Adam stay fp32, and so do the MLP heads, the action distribution and the
+losses (see :class:`M3LPolicy`). fp32 (``None``) is the default, for fidelity.
+
+``compile=True`` wraps the encoder, the decoder and the policy's transformer layer(s) in
+``torch.compile`` in place (state-dict keys unchanged). It is a benchmark switch, not a spec key:
+on a 2-core AVX-512 CPU it gave no gain (0.92x the fp32 eager update, after 200 s of compiling;
+issue 11), so ``benchmarks/update_throughput.py`` keeps measuring it where it might pay.
+
 ``micro_batch`` splits a minibatch into chunks whose gradients accumulate before the one step.
 Every loss term is a mean over samples with the same element count per sample, so weighting each
 chunk by its share of the minibatch reproduces the full-batch gradient; only activation memory
@@ -26,7 +36,7 @@ from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.utils import explained_variance
 
-from m3l.models.policy import M3LPolicy
+from m3l.models.policy import M3LPolicy, amp_context
 
 
 class PPOMAE(PPO):
@@ -50,10 +60,11 @@ class PPOMAE(PPO):
         attention: str = "joint",
         mae_seed: int = 0,
         amp_dtype: th.dtype | None = None,
+        compile: bool = False,
         **kwargs: Any,
     ):
         self.reconstruction, self.update, self.rep_steps = reconstruction, update, rep_steps
-        self.micro_batch, self.amp_dtype = micro_batch, amp_dtype
+        self.micro_batch, self.amp_dtype, self.compile = micro_batch, amp_dtype, compile
         self.attention, self.mae_seed = attention, mae_seed
         self.train_stats: dict[str, float] = {}
         self.share_cnn = True  # False re-runs the CNNs for the MAE loss, as the release did (benchmarks)
@@ -69,11 +80,25 @@ class PPOMAE(PPO):
             # The release's plain Adam (eps 1e-8) over the MAE only; it never clips.
             self.mae_optimizer = th.optim.Adam(self.policy.mae.parameters(), lr=self.lr_schedule(1))
         self.mae_generator = th.Generator(device=self.device).manual_seed(self.mae_seed)
+        self.policy.amp_dtype = self.amp_dtype
+        if self.compile:
+            extractor = self.policy.features_extractor
+            # Module.compile() compiles in place: parameter names (checkpoints) stay as they are.
+            mae = extractor.mae
+            for module in (mae.encoder.transformer, mae.decoder, *extractor.heads):
+                module.compile()
 
     def _autocast(self) -> contextlib.AbstractContextManager:
-        if self.amp_dtype is None:
-            return contextlib.nullcontext()
-        return th.autocast(device_type=self.device.type, dtype=self.amp_dtype)
+        return amp_context(self.device, self.amp_dtype)
+
+    def collect_rollouts(
+        self, env: Any, callback: Any, rollout_buffer: Any, n_rollout_steps: int
+    ) -> bool:
+        """sb3's rollout under inference mode: the per-step forward (batch = n_envs) keeps no
+        autograd bookkeeping at all (sb3 only disables gradients); bf16 where enabled comes from
+        the policy's ``amp_dtype``."""
+        with th.inference_mode():
+            return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
 
     def _rep_loss(self, obs: dict[str, th.Tensor], tokens: dict | None = None, inputs: dict | None = None):
         mae = self.policy.mae
@@ -142,17 +167,19 @@ class PPOMAE(PPO):
                     obs = {k: v[part] for k, v in data.observations.items()}
                     sub = type(data)(obs, data.actions[part], data.old_values[part], data.old_log_prob[part],
                                      advantages[part], data.returns[part])
-                    with self._autocast():
+                    with self._autocast():  # the heavy part; heads and losses below in fp32
                         inputs = encoder.split_obs(obs)
                         tokens = encoder.tokenize(inputs, token_streams)
-                        values, log_prob, entropy = policy.evaluate_tokens(tokens, actions[part])
-                        loss, stats = self._ppo_terms(values.float(), log_prob.float(), entropy, sub,
-                                                      advantages[part], clip_range, clip_range_vf)
+                        features = policy.features_extractor.features_from_tokens(tokens)
                         if joint_rep:
                             shared = tokens if self.share_cnn else None
                             rep, rep_stats = self._rep_loss(obs, shared, inputs)
-                            loss = loss + rep
-                            stats.update(rep_loss=rep.detach(), **rep_stats)
+                    values, log_prob, entropy = policy.evaluate_features(features, actions[part])
+                    loss, stats = self._ppo_terms(values, log_prob, entropy, sub,
+                                                  advantages[part], clip_range, clip_range_vf)
+                    if joint_rep:
+                        loss = loss + rep.float()
+                        stats.update(rep_loss=rep.detach(), **rep_stats)
                     (w * loss).backward()
                     for key, value in stats.items():
                         batch_stats[key] = batch_stats.get(key, 0.0) + w * value.float()

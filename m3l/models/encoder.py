@@ -48,7 +48,10 @@ class Attention(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, n, d = x.shape
-        q, k, v = self.qkv(x).view(b, n, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
+        # unbind, then transpose each: the backward stacks the three gradients straight into the
+        # (b, n, 3d) layout of qkv's output; permuting first made it stack, then copy once more.
+        qkv = self.qkv(x).view(b, n, 3, self.heads, d // self.heads)
+        q, k, v = (t.transpose(1, 2) for t in qkv.unbind(2))
         if self.fused:
             out = F.scaled_dot_product_attention(q, k, v)
         else:

@@ -6,6 +6,7 @@ Adam optimizer and its gradient clipping) covers the whole model, as in the rele
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any
 
 import torch
@@ -20,6 +21,16 @@ from m3l.models.mae import MAE
 
 def _num_tactile(space: spaces.Dict) -> int:
     return space["tactile"].shape[1] // 3 if "tactile" in space.spaces else 0
+
+
+def amp_context(
+    device: torch.device | str, dtype: torch.dtype | None
+) -> contextlib.AbstractContextManager:
+    """Autocast to ``dtype`` on ``device`` (CPU or GPU alike); a no-op for fp32 (``None``), so
+    the default path runs exactly the ops it ran before mixed precision existed."""
+    if dtype is None:
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=torch.device(device).type, dtype=dtype)
 
 
 class M3LExtractor(BaseFeaturesExtractor):
@@ -73,9 +84,15 @@ class M3LExtractor(BaseFeaturesExtractor):
         z = self.encode(tokens)
         return torch.cat([head(z).mean(dim=1) for head in self.heads], dim=1)
 
+    # Set through M3LPolicy.amp_dtype. Autocast lives here, in the one call that every sb3 path
+    # (forward, predict_values, get_distribution, evaluate_actions) makes, and ends here too.
+    amp_dtype: torch.dtype | None = None
+
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        inputs = self.encoder.split_obs(obs)
-        return self.features_from_tokens(self.encoder.tokenize(inputs, self.streams))
+        with amp_context(self.encoder.pos.device, self.amp_dtype):
+            inputs = self.encoder.split_obs(obs)
+            features = self.features_from_tokens(self.encoder.tokenize(inputs, self.streams))
+        return features.float()
 
 
 class SplitMlpExtractor(nn.Module):
@@ -109,7 +126,11 @@ class SplitMlpExtractor(nn.Module):
 
 class M3LPolicy(ActorCriticPolicy):
     """ActorCriticPolicy with the M3L extractor; PyTorch default init (the release forces
-    ``ortho_init=False``) and no image scaling by sb3 (the extractor divides by 255 itself)."""
+    ``ortho_init=False``) and no image scaling by sb3 (the extractor divides by 255 itself).
+
+    ``amp_dtype`` (set by the learner, never saved: a loaded policy evaluates in fp32) autocasts
+    the features extractor, where nearly all the FLOPs are; the MLP heads, the action distribution
+    and the losses stay fp32, since PPO's probability ratios are where bf16 rounding would show."""
 
     def __init__(
         self,
@@ -162,12 +183,25 @@ class M3LPolicy(ActorCriticPolicy):
     def mae(self) -> MAE:
         return self.features_extractor.mae
 
+    @property
+    def amp_dtype(self) -> torch.dtype | None:
+        return self.features_extractor.amp_dtype
+
+    @amp_dtype.setter
+    def amp_dtype(self, dtype: torch.dtype | None) -> None:
+        self.features_extractor.amp_dtype = dtype
+
+    def evaluate_features(
+        self, features: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``evaluate_actions`` past the extractor, in fp32 whatever precision made ``features``."""
+        latent_pi, latent_vf = self.mlp_extractor(features.float())
+        distribution = self._get_action_dist_from_latent(latent_pi)
+        return self.value_net(latent_vf), distribution.log_prob(actions), distribution.entropy()
+
     def evaluate_tokens(
         self, tokens: dict[str, torch.Tensor], actions: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``evaluate_actions`` from precomputed tokens, so that the MAE and PPO losses of one
         minibatch share a single CNN pass (same gradients as two passes, half the CNN cost)."""
-        features = self.features_extractor.features_from_tokens(tokens)
-        latent_pi, latent_vf = self.mlp_extractor(features)
-        distribution = self._get_action_dist_from_latent(latent_pi)
-        return self.value_net(latent_vf), distribution.log_prob(actions), distribution.entropy()
+        return self.evaluate_features(self.features_extractor.features_from_tokens(tokens), actions)
