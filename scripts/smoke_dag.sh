@@ -14,12 +14,12 @@ REPO="$(cd "$(dirname "$0")/.." && pwd)"
 OUT="$(mkdir -p "${1:-$REPO}" && cd "${1:-$REPO}" && pwd)"
 SPEC="${SMOKE_SPEC:-$REPO/experiments/smoke.yaml}"
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
-PYTHON="${PYTHON:-python3}"
+cd "$REPO" && source scripts/_python.sh && cd - >/dev/null
 CORES="${CORES:-2}"
 
 start=$(date +%s)
 # targets before --config: --config consumes every following key=value word
-snakemake all -s "$REPO/Snakefile" --directory "$OUT" --cores "$CORES" --rerun-incomplete \
+"$PYTHON" -m snakemake all -s "$REPO/Snakefile" --directory "$OUT" --cores "$CORES" --rerun-incomplete \
     --printshellcmds --show-failed-logs ${SNAKEMAKE_ARGS:-} \
     --config spec="$SPEC" results_root=results figures_dir=figures
 end=$(date +%s)
