@@ -93,7 +93,7 @@ def figure_inputs(wildcards):
     name = wildcards.name
     if name == "generalization":
         return [f"{ROOT}/{MAIN}/summary.csv"]
-    if name == "baselines":
+    if name in ("baselines", "learning_curves"):
         return [f"{ROOT}/{MAIN}/curves.csv"]
     if name == "frame_stack":
         return [f"{ROOT}/{FS_EXP}/curves.csv"]

@@ -35,7 +35,7 @@ from m3l.spec import load_spec
 if TYPE_CHECKING:
     import pandas as pd
 
-RESULT_FIGURES = ("generalization", "baselines", "frame_stack", "mae_reconstruction")
+RESULT_FIGURES = ("learning_curves", "generalization", "baselines", "frame_stack", "mae_reconstruction")
 TABLES = ("summary.csv", "robust.csv", "curves.csv", "auc.csv")
 
 
@@ -158,7 +158,10 @@ def make_figure(name: str, spec: Spec, spec_path: str | Path, results_root: str 
 
     rc, out = report_config(spec), figures_dir(spec, out_dir)
     base = experiment_dir(spec, results_root)
-    if name == "generalization":
+    if name == "learning_curves":
+        fig = rf.plot_learning_curves(_read(base / "curves.csv"))
+        rf.save_png(fig, out / f"{name}.png")  # the one figure users open first: also a PNG
+    elif name == "generalization":
         fig = rf.plot_generalization(_read(base / "summary.csv"), metric=rc.metric)
     elif name == "baselines":
         fig = rf.plot_baselines(_read(base / "curves.csv"), metric="success_rate" if rc.metric == "success"

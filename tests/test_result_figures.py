@@ -115,3 +115,26 @@ def test_pdf_bytes_are_reproducible(tmp_path):
     fr.save_pdf(fr.plot_generalization(summary()), tmp_path / "a.pdf")
     fr.save_pdf(fr.plot_generalization(summary()), tmp_path / "b.pdf")
     assert (tmp_path / "a.pdf").read_bytes() == (tmp_path / "b.pdf").read_bytes()
+
+
+def test_learning_curves_show_success_and_return_per_task(tmp_path):
+    fig = fr.plot_learning_curves(curves(tasks=("insertion", "door")))
+    assert len(fig.axes) == 4  # 2 metrics x 2 tasks
+    assert [ax.get_title() for ax in fig.axes[:2]] == ["Tactile Insertion", "Door Opening"]
+    assert fig.axes[0].get_ylabel() == fr.METRIC_LABELS["success_rate"]
+    assert fig.axes[2].get_ylabel() == fr.METRIC_LABELS["ep_return_mean"]
+    assert len(fig.axes[0].get_lines()) == len(METHODS)  # one mean line per method
+    top = max(line.get_ydata().max() for line in fig.axes[0].get_lines())
+    assert top == pytest.approx(1.0)  # the last method's curve ends at (4 + 1) / 5
+    assert_pdf(fig, tmp_path / "curves.pdf")
+    png = fr.save_png(fig, tmp_path / "curves.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_learning_curves_of_a_variant_sweep_get_one_line_each():
+    data = curves(tasks=("insertion",), methods=("m3l",))
+    data = pd.concat([data.assign(variant="easy"), data.assign(variant="paper")])
+    fig = fr.plot_learning_curves(data)
+    assert len(fig.axes[0].get_lines()) == 2
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert legend == ["m3l / easy", "m3l / paper"]

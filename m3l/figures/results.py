@@ -185,6 +185,45 @@ def plot_baselines(curves: pd.DataFrame, *, metric: str = "success_rate") -> Fig
     return fig
 
 
+def plot_learning_curves(curves: pd.DataFrame) -> Figure:
+    """The first plot to look at: training success rate and episode return against env steps.
+
+    One column per task, rows success rate and return, one line per method (and variant, when a
+    spec sweeps one) with +- s.e. bands over seeds. Unlike ``baselines`` it needs no evaluation,
+    so it can be drawn from a run that is still training.
+    """
+    _curve_columns(curves, "plot_learning_curves")
+    metrics = [m for m in ("success_rate", "ep_return_mean") if (curves["metric"] == m).any()]
+    with sns.axes_style(STYLE):
+        if not metrics:
+            return _empty(Figure(figsize=(4.0, 3.2), layout="constrained"), "no training curves")
+        tasks = _ordered(curves["task"].unique(), TASKS)
+        fig = Figure(figsize=(3.8 * len(tasks), 2.6 * len(metrics) + 0.5), layout="constrained")
+        axes = np.atleast_2d(fig.subplots(len(metrics), len(tasks), squeeze=False))
+        data = curves.copy()
+        variant = data["variant"].fillna("") if "variant" in data else pd.Series("", index=data.index)
+        data["_line"] = data["method"] + np.where(variant != "", " / " + variant, "")
+        rank = {m: i for i, m in enumerate(METHOD_ORDER)}
+        lines = sorted(data["_line"].unique(), key=lambda k: (rank.get(k.split(" / ")[0], len(rank)), k))
+        palette = sns.color_palette("tab10", len(lines))
+        colours = {k: method_colour(k) if k in METHOD_ORDER else palette[i] for i, k in enumerate(lines)}
+        labels = {k: method_label(k) if k in METHOD_ORDER else k for k in lines}
+        for row, metric in enumerate(metrics):
+            for col, task in enumerate(tasks):
+                ax = axes[row, col]
+                sub = data[(data["metric"] == metric) & (data["task"] == task)]
+                present = [k for k in lines if k in set(sub["_line"])]
+                if present:
+                    _draw_curves(ax, sub, "_line", present, colours, labels)
+                if row == 0:
+                    ax.set_title(TASK_LABELS.get(task, task))
+                if col == 0:
+                    ax.set_ylabel(METRIC_LABELS.get(metric, metric))
+        fig.legend(handles=[Line2D([], [], color=colours[k], label=labels[k], linewidth=2) for k in lines],
+                   loc="outside lower center", ncols=min(len(lines), 5), frameon=False)
+    return fig
+
+
 def plot_frame_stack(curves: pd.DataFrame, *, task: str = "insertion", method: str = "m3l",
                      metric: str = "success_rate") -> Figure:
     """Fig. 7: M3L's training curve on insertion for each number of stacked frames k.
@@ -220,4 +259,12 @@ def save_pdf(fig: Figure, path: str | os.PathLike) -> Path:
     atomic_write_bytes(
         path, lambda f: fig.savefig(f, format="pdf", bbox_inches="tight", metadata={"CreationDate": None})
     )
+    return path
+
+
+def save_png(fig: Figure, path: str | os.PathLike, dpi: int = 150) -> Path:
+    """PNG beside the PDF for the figures people open in a browser or a README (atomic too)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, lambda f: fig.savefig(f, format="png", dpi=dpi, bbox_inches="tight"))
     return path
