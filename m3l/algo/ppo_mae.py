@@ -82,11 +82,17 @@ class PPOMAE(PPO):
         self.mae_generator = th.Generator(device=self.device).manual_seed(self.mae_seed)
         self.policy.amp_dtype = self.amp_dtype
         if self.compile:
-            extractor = self.policy.features_extractor
-            # Module.compile() compiles in place: parameter names (checkpoints) stay as they are.
-            mae = extractor.mae
-            for module in (mae.encoder.transformer, mae.decoder, *extractor.heads):
-                module.compile()
+            self.compile_modules()
+
+    def compile_modules(self) -> None:
+        """torch.compile the transformers (encoder, decoder, policy layers), where the FLOPs are.
+
+        Module.compile() compiles in place, so parameter names (checkpoints) stay as they are.
+        """
+        self.compile = True
+        extractor = self.policy.features_extractor
+        for module in (extractor.mae.encoder.transformer, extractor.mae.decoder, *extractor.heads):
+            module.compile()
 
     def _autocast(self) -> contextlib.AbstractContextManager:
         return amp_context(self.device, self.amp_dtype)

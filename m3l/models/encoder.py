@@ -34,10 +34,6 @@ def sincos_2d(grid: int, dim: int) -> torch.Tensor:
 
 
 class Attention(nn.Module):
-    # False: explicit softmax(QK^T)V, the release's (vit-pytorch) arithmetic; kept only so that
-    # benchmarks can time the fused kernel against it on the same machine.
-    fused = True
-
     def __init__(self, dim: int, heads: int):
         super().__init__()
         if dim % heads:
@@ -52,10 +48,7 @@ class Attention(nn.Module):
         # (b, n, 3d) layout of qkv's output; permuting first made it stack, then copy once more.
         qkv = self.qkv(x).view(b, n, 3, self.heads, d // self.heads)
         q, k, v = (t.transpose(1, 2) for t in qkv.unbind(2))
-        if self.fused:
-            out = F.scaled_dot_product_attention(q, k, v)
-        else:
-            out = (q @ k.transpose(-2, -1) * q.shape[-1] ** -0.5).softmax(-1) @ v
+        out = F.scaled_dot_product_attention(q, k, v)  # = softmax(q k^T / sqrt(d_head)) v, fused
         return self.proj(out.transpose(1, 2).reshape(b, n, d))
 
 
