@@ -82,8 +82,8 @@ class TrainConfig(Strict):
     tactile_dtype: Literal["float32", "float16"] = "float32"
     device: str = "auto"
     amp: Literal["none", "bf16"] = Field(
-        "none", description="bf16: autocast the CNNs and transformers (update and rollout), CPU or GPU; "
-        "fp32 weights, Adam, heads and losses. Pays only on GPUs and CPUs with AVX-512-BF16/AMX"
+        "none", description="bf16: autocast the CNNs and transformers (update and rollout), "
+        "CPU or GPU; fp32 weights, Adam, heads and losses. Pays only on GPUs and CPUs with AVX-512-BF16/AMX"
     )
     torch_threads: PosInt | None = None
 

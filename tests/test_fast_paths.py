@@ -19,8 +19,9 @@ from m3l.envs import frame_stack
 from m3l.models.policy import M3LPolicy
 
 # Small but not degenerate: bf16's 8-bit mantissa is judged on dot products of realistic length.
-SMALL_MODEL = {"dim": 32, "depth": 2, "heads": 2, "mlp_dim": 64, "decoder_dim": 32, "decoder_depth": 1,
-               "decoder_heads": 2, "decoder_mlp_dim": 64, "policy_layers": 1, "net_arch": [32, 32]}
+SMALL_MODEL = {"dim": 32, "depth": 2, "heads": 2, "mlp_dim": 64, "decoder_dim": 32,
+               "decoder_depth": 1, "decoder_heads": 2, "decoder_mlp_dim": 64, "policy_layers": 1,
+               "net_arch": [32, 32]}
 
 # Parameter groups by name prefix, in the order of the model's data flow.
 GROUPS = {
@@ -55,7 +56,8 @@ def collect(algo: PPOMAE) -> None:
 
 def gradients(algo: PPOMAE, amp_dtype: torch.dtype | None) -> dict[str, torch.Tensor]:
     """One update's gradient at ``amp_dtype`` on the current buffer, weights left untouched."""
-    rng_state, mask_state = algo.rollout_buffer.rng.bit_generator.state, algo.mae_generator.get_state()
+    rng_state = algo.rollout_buffer.rng.bit_generator.state
+    mask_state = algo.mae_generator.get_state()
     algo.amp_dtype = algo.policy.amp_dtype = amp_dtype
     step = algo.policy.optimizer.step
     algo.policy.optimizer.step = lambda *a, **k: None
@@ -74,7 +76,7 @@ def test_bf16_update_gradient_matches_fp32():
     algo = make_learner(None)
     collect(algo)
     fp32, bf16 = gradients(algo, None), gradients(algo, torch.bfloat16)
-    assert torch.equal(fp32["value"], gradients(algo, None)["value"])  # the comparison is repeatable
+    assert torch.equal(fp32["value"], gradients(algo, None)["value"])  # repeatable comparison
     for group in GROUPS:
         cos = torch.nn.functional.cosine_similarity(fp32[group], bf16[group], dim=0).item()
         assert cos >= 0.99, f"{group}: cosine {cos:.4f}"
