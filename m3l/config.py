@@ -83,7 +83,8 @@ class TrainConfig(Strict):
     device: str = "auto"
     amp: Literal["none", "bf16"] = Field(
         "none", description="bf16: autocast the CNNs and transformers (update and rollout), "
-        "CPU or GPU; fp32 weights, Adam, heads and losses. Pays only on GPUs and CPUs with AVX-512-BF16/AMX"
+        "CPU or GPU; fp32 weights, Adam, heads and losses. Pays only on GPUs and CPUs with "
+        "AVX-512-BF16/AMX"
     )
     torch_threads: PosInt | None = None
 
