@@ -267,3 +267,39 @@ def test_reset_starts_at_rest(touch_env):
     _, info = touch_env.reset(seed=9, options={"peg": "horizontal/round22"})
     speed = np.linalg.norm(touch_env.data.qvel[touch_env.ids.peg_dof : touch_env.ids.peg_dof + 3])
     assert speed < 5e-3, f"peg moves at {speed * 1e3:.1f} mm/s right after reset"
+
+
+def test_placement_options_move_the_hole_and_the_start():
+    env = InsertionEnv(state_type="touch", pad_resolution=4, start_range=0.0, hole_offset_range=(0.0, 0.0))
+    for seed in range(3):
+        _, info = env.reset(seed=seed)
+        np.testing.assert_allclose(info["target_pos"], 0.0)
+        np.testing.assert_allclose(info["gripper_pos"][:2], 0.0, atol=1e-4)  # hole under the start
+    env = InsertionEnv(state_type="touch", pad_resolution=4, start_range=0.02, hole_offset_range=[0.01, 0.02])
+    infos = [env.reset(seed=s)[1] for s in range(6)]
+    assert all(0.01 <= i["target_pos"][:2].min() and i["target_pos"][:2].max() < 0.02 for i in infos)
+    assert all(np.abs(i["gripper_pos"][:2]).max() <= 0.02 + 1e-4 for i in infos)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"start_range": 0.5}, "start_range=0.5 must be a number in"),
+        ({"start_range": "wide"}, "start_range='wide' must be a number in"),
+        ({"hole_offset_range": [0.05]}, r"hole_offset_range=\[0.05\] must be two numbers"),
+        ({"hole_offset_range": [0.05, 0.0]}, "must satisfy"),
+    ],
+)
+def test_bad_placement_names_the_option(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        InsertionEnv(state_type="touch", pad_resolution=4, **kwargs)
+
+
+def test_placement_options_come_from_the_spec():
+    from m3l.envfactory import env_kwargs
+    from m3l.spec import parse_spec
+
+    spec = parse_spec({"experiment": "x", "tasks": ["insertion"], "methods": ["m3l"], "seeds": [0],
+                       "env": {"kwargs": {"start_range": 0.0, "hole_offset_range": [0.0, 0.0]}}})
+    kwargs = env_kwargs("insertion", spec.runs()[0], "train")
+    assert kwargs["start_range"] == 0.0 and kwargs["hole_offset_range"] == [0.0, 0.0]
