@@ -106,12 +106,6 @@ def drive(env: InsertionEnv, goal: np.ndarray, servo_offset: np.ndarray, steps: 
     return {"tactile": obs["tactile"], **info}
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the peg's contacts with the walls and the floor are lost: _activate rewrites the peg "
-    "body's inertial frame (body_ipos/body_iquat), in which MuJoCo's midphase BVH of that body is "
-    "expressed, so the peg sinks through the wall top (see the issue 12 report)",
-)
 @pytest.mark.parametrize("handle", ["square30", "round17", "round22"])
 def test_pressing_the_peg_on_the_wall_top_reverses_the_along_finger_shear(env, handle):
     """Hanging, the peg's weight drags each pad down its finger; pressed, the wall pushes it up.

@@ -13,7 +13,8 @@ import numpy as np
 from m3l.envs.insertion import ACTION_RANGES
 
 HOVER_HEIGHT = 0.035  # peg bottom above the hole floor while aligning (walls are 26 mm tall)
-ALIGN_TOLERANCE = 4e-4  # m, well inside the 1.25 mm clearance
+ALIGN_TOLERANCE = 7e-4  # m, well inside the 1.25 mm clearance
+BACK_OUT_ERROR = 1.5e-3  # m: past the clearance the peg rests on the rim; inside it, keep pressing
 MAX_COMMAND_STEP = 0.004  # m per step: slow enough that the grip never slips
 
 
@@ -28,7 +29,7 @@ class InsertionOracle:
         peg, target, gripper = info["peg_pos"], info["target_pos"], info["gripper_pos"]
         error_xy = np.linalg.norm((target - peg)[:2])
         desired = target.copy()
-        if error_xy > ALIGN_TOLERANCE and peg[2] - target[2] < HOVER_HEIGHT - 0.01 and error_xy > 1e-3:
+        if error_xy > BACK_OUT_ERROR and peg[2] - target[2] < HOVER_HEIGHT - 0.01:
             desired = np.array([peg[0], peg[1], target[2] + HOVER_HEIGHT])  # back out first
         elif error_xy > ALIGN_TOLERANCE:
             desired[2] = target[2] + HOVER_HEIGHT

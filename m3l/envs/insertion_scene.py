@@ -36,6 +36,8 @@ HANDLES: dict[str, tuple[str, float]] = {
     "round22": ("cylinder", 0.0225),
 }
 PEG_HEIGHT, HANDLE_HEIGHT, WALL_HEIGHT = 0.030, 0.030, 0.026
+PEG_COMPILE_MASS = 0.2663643  # kg: every section and handle at density 1000 (see _add_objects)
+PEG_COMPILE_INERTIA = (1.0480e-4, 1.0127e-4, 5.259e-5)  # kg m^2, principal
 PAD_WIDTH, PAD_HEIGHT = 0.022, 0.0375  # the fingertip face of the 2F-85, as the release's pads
 PAD_HALF_THICKNESS = 0.003175
 BASE_KP = 100.0  # position servo gain of the base slides (N/m), as the release
@@ -208,16 +210,31 @@ def _add_base(spec: mujoco.MjSpec, gripper: mujoco.MjSpec, ranges: np.ndarray) -
 
 def _add_objects(spec: mujoco.MjSpec) -> None:
     """Every peg section, handle and hole; compiled colliding so that MuJoCo's per-body collision
-    bits (fixed at compile time) admit them, then switched off per geom at reset."""
-    peg = spec.worldbody.add_body(name="peg", pos=[0, 0, 0.1])
+    bits (fixed at compile time) admit them, then switched off per geom at reset.
+
+    The peg is two bodies: a free body without geoms that carries the selected peg's mass,
+    inertia and centre of mass (set at reset), and a jointless child at its origin holding every
+    peg and handle geom, massless. MuJoCo builds each body's collision bounding-volume tree once,
+    in the body's inertial frame; when the geoms sat on the free body, rewriting its inertial
+    frame at reset left that tree stale, and contacts were dropped (a peg sank 3 mm into the wall
+    tops and the floor, and 4-20% of the pad contacts were missing). The child's inertial frame
+    never changes, so its tree stays valid.
+    """
+    # The compiled inertia is that of all pegs and handles together (what MuJoCo computed when
+    # the geoms sat on this body): the contact softness constants (body_invweight0) come from it,
+    # and they are what the grasp's friction was validated with (no setConst at reset; with the
+    # single peg's ~0.05 kg the soft friction let a held peg creep 3-16 mm per episode).
+    peg = spec.worldbody.add_body(name="peg", pos=[0, 0, 0.1], mass=PEG_COMPILE_MASS,
+                                  inertia=list(PEG_COMPILE_INERTIA), explicitinertial=True)
     peg.add_freejoint(name="peg_free")
+    peg = peg.add_body(name="peg_shape", mass=0.0, inertia=[0, 0, 0], explicitinertial=True)
     hole = spec.worldbody.add_body(name="hole", pos=[0, 0, 0])
     for section in PEG_SECTIONS:
         for k, piece in enumerate(peg_pieces(section)):
             mesh = spec.add_mesh(name=f"peg_{section}_{k}", uservert=prism(piece, 0, PEG_HEIGHT).ravel().tolist())
             peg.add_geom(
                 name=f"peg_{section}_{k}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh.name,
-                friction=[0.8, 0.005, 0.0001], rgba=PEG_RGBA, group=GROUP_VISIBLE, density=1000,
+                friction=[0.8, 0.005, 0.0001], rgba=PEG_RGBA, group=GROUP_VISIBLE, mass=0.0,
                 contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY,
             )
         for k, piece in enumerate(hole_wall_pieces(section)):
@@ -231,7 +248,7 @@ def _add_objects(spec: mujoco.MjSpec) -> None:
         mesh = spec.add_mesh(name=f"handle_{name}", uservert=handle_prism(name).ravel().tolist())
         peg.add_geom(
             name=f"handle_{name}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh.name,
-            friction=[0.5, 0.005, 0.0001], rgba=HANDLE_RGBA, group=GROUP_VISIBLE, density=1000,
+            friction=[0.5, 0.005, 0.0001], rgba=HANDLE_RGBA, group=GROUP_VISIBLE, mass=0.0,
             contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY,
         )
 
