@@ -23,8 +23,8 @@ train:
   n_epochs: 4                 # paper 10: measured here, one sample-epoch of the update costs ~1.4x an
                               # env step (35 vs 25 ms); 4 epochs buy ~2.3x more fresh samples per hour
   learning_rate: 3.0e-4       # paper 1e-4: this budget has ~1.2k Adam steps against the paper's ~59k
-  total_steps: 36864          # paper 3e6: 36 rollouts, what ~100 minutes buy on one shared core
-  checkpoint_every: 9216      # paper 1e5: 4 checkpoints, the last 2 are evaluated
+  total_steps: 12288          # paper 3e6: 12 rollouts, what ~30 minutes buy on this machine
+  checkpoint_every: 3072      # paper 1e5: 4 checkpoints, the last 2 are evaluated
   torch_threads: 1            # one core for the learner; the machine has two
   frame_stack: 4
 
@@ -46,7 +46,7 @@ env:
 
 eval:
   checkpoints: 2
-  episodes: 20                # paper 25 x 4 checkpoints; 20 x 2 x 2 conditions fits in ~10 minutes
+  episodes: 10                # paper 25 x 4 checkpoints; 10 x 2 x 2 conditions fits in ~5 minutes
   conditions: [train, test]
   deterministic: true
 
