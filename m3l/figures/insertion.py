@@ -72,7 +72,7 @@ def _run_oracle(env: InsertionEnv, info: dict, steps: int = 300) -> dict:
 def observations(out: Path, pad_resolution: int) -> Path:
     """A short rollout towards the hole, stopped while the peg presses on the hole's rim."""
     env = InsertionEnv(pad_resolution=pad_resolution)
-    obs, info = env.reset(seed=3, options={"peg": "square/round17"})
+    obs, info = env.reset(seed=3, options={"peg": "square/square30"})
     oracle = InsertionOracle()
     for _ in range(60):
         obs, *_, info = env.step(oracle(info))
