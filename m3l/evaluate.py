@@ -153,6 +153,17 @@ def checked_policy(cfg: RunConfig, path: Path, device: str) -> Any:
     return policy
 
 
+def _checkpoints_and_envs(cfg: RunConfig, run_dir: Path, eval_cfg: EvalConfig) -> tuple[list[Path], dict]:
+    """The checkpoints to evaluate and one env per condition, shared by tables and videos so that
+    both see the same checkpoints, threads and episode starts."""
+    import torch as th
+
+    checkpoints = select_checkpoints(cfg.run_id, run_dir, eval_cfg.checkpoints, eval_cfg.require_done)
+    if cfg.train.torch_threads:
+        th.set_num_threads(cfg.train.torch_threads)
+    return checkpoints, {c: make_env(cfg.task, cfg, cfg.seed, c) for c in eval_cfg.conditions}
+
+
 # --- one run ----------------------------------------------------------------------------------------
 
 def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | None = None, *,
@@ -162,13 +173,10 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
 
     eval_cfg = eval_cfg or EvalConfig()
     run_dir = Path(run_dir)
-    checkpoints = select_checkpoints(cfg.run_id, run_dir, eval_cfg.checkpoints, eval_cfg.require_done)
-    if cfg.train.torch_threads:
-        th.set_num_threads(cfg.train.torch_threads)
+    checkpoints, envs = _checkpoints_and_envs(cfg, run_dir, eval_cfg)
     started = time.time()
     rows: list[dict[str, Any]] = []
     used: list[dict[str, Any]] = []
-    envs = {c: make_env(cfg.task, cfg, cfg.seed, c) for c in eval_cfg.conditions}
     try:
         for path in checkpoints:
             policy = checked_policy(cfg, path, eval_cfg.device)
@@ -257,18 +265,14 @@ def record_run_videos(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig,
     Episode k is reset with the seed of eval.csv's episode k, so with deterministic actions the
     video shows the very episode that the tables count.
     """
-    import torch as th
 
     if episodes < 1:
         raise ValueError(f"videos need at least one episode, got {episodes}")
     run_dir = Path(run_dir)
     out_dir = run_dir / video.VIDEO_DIR
-    checkpoints = select_checkpoints(cfg.run_id, run_dir, eval_cfg.checkpoints, eval_cfg.require_done)
-    if cfg.train.torch_threads:
-        th.set_num_threads(cfg.train.torch_threads)
+    checkpoints, envs = _checkpoints_and_envs(cfg, run_dir, eval_cfg)
     n_sensors = get_task(cfg.task).num_tactile
     rows: list[dict[str, Any]] = []
-    envs = {c: make_env(cfg.task, cfg, cfg.seed, c) for c in eval_cfg.conditions}
     try:
         for path in checkpoints:
             policy = checked_policy(cfg, path, eval_cfg.device)
