@@ -23,8 +23,8 @@ train:
   n_epochs: 4                 # paper 10: measured here, one sample-epoch of the update costs ~1.4x an
                               # env step (35 vs 25 ms); 4 epochs buy ~2.3x more fresh samples per hour
   learning_rate: 3.0e-4       # paper 1e-4: this budget has ~1.2k Adam steps against the paper's ~59k
-  total_steps: 12288          # paper 3e6: 12 rollouts, what ~30 minutes buy on this machine
-  checkpoint_every: 3072      # paper 1e5: 4 checkpoints, the last 2 are evaluated
+  total_steps: 40960          # paper 3e6: 40 rollouts, what ~90 minutes buy on this machine
+  checkpoint_every: 5120      # paper 1e5: 8 checkpoints, the last 2 are evaluated
   torch_threads: 1            # one core for the learner; the machine has two
   frame_stack: 4
 
@@ -38,6 +38,12 @@ model:                        # paper: dim 256, depth 4, decoder 256 x 3; ~25x f
   decoder_heads: 4
   decoder_mlp_dim: 128
   net_arch: [64, 64]
+  log_std_init: -1.0          # release 0 (std 1). Adam moves log_std by at most ~lr per step: the
+                              # paper's 58,880 steps x 1e-4 let it fall to e^-5.9, this budget's
+                              # 1,280 x 3e-4 only to e^-0.4, and at std 1 (+-0.2 m of base target)
+                              # the first 12k-step run never shrank it (std 0.99, docs/evidence).
+                              # Starting at std 0.37 moves the start, not the task: the policy
+                              # must still shrink it ~50x to centre within the hole's clearance.
 
 env:
   pad_resolution: 8           # paper 32: 8x8 collision boxes per pad (the sensors still give 32x32
