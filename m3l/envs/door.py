@@ -90,6 +90,7 @@ from m3l.envs.common import (
     uses_touch,
     uses_vision,
 )
+from m3l.envs.rendering import CameraRenderer
 from m3l.envs.tactile import TouchGridReader, add_pad_grid, add_touch_grid
 
 # The release's fixed arm configuration: the open gripper straddles the handle (REFERENCE 5.2).
@@ -482,7 +483,7 @@ class DoorEnv(gym.Env):
             size = self.render_size
             # One small offscreen buffer: llvmpipe pays for every pixel of it (and for MSAA).
             self.model.vis.global_.offwidth = self.model.vis.global_.offheight = size
-            self._renderer = mujoco.Renderer(self.model, size, size)
+            self._renderer = CameraRenderer(self.model, size, size)
             self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
             self._scene_option = mujoco.MjvOption()
             self._scene_option.geomgroup[:] = VISUAL_GROUPS

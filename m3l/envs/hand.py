@@ -65,6 +65,7 @@ from m3l.envs.common import (
     uses_touch,
     uses_vision,
 )
+from m3l.envs.rendering import CameraRenderer
 from m3l.envs.tactile import TouchGridReader, add_touch_grid, pack_maps, symlog
 
 # The release's fixed goal: a rotation of about -114.8 degrees about world z (REFERENCE 5.3).
@@ -326,7 +327,7 @@ class HandRotateEnv(MujocoHandBlockEnv):
         quality.offsamples = stock[0] if antialias else 0
         buffers.offwidth = buffers.offheight = size
         try:
-            return mujoco.Renderer(self.model, height=size, width=size)
+            return CameraRenderer(self.model, height=size, width=size)
         finally:
             quality.offsamples, buffers.offwidth, buffers.offheight = stock
 

@@ -34,11 +34,11 @@ from m3l.envs.common import (
     uses_vision,
 )
 from m3l.envs.insertion_scene import (
+    BASE_KP,
     FINGERS,
     GROUP_INACTIVE,
     GROUP_VISIBLE,
     HANDLES,
-    BASE_KP,
     PAD_HALF_THICKNESS,
     PAD_HEIGHT,
     PEG_HEIGHT,
@@ -47,6 +47,7 @@ from m3l.envs.insertion_scene import (
     build_spec,
     scene_ids,
 )
+from m3l.envs.rendering import CameraRenderer
 from m3l.envs.shapes import PEG_SECTIONS
 from m3l.envs.tactile import TouchGridReader
 
@@ -279,7 +280,7 @@ class InsertionEnv(gym.Env):
         """An upright uint8 RGB frame; one renderer per size, created on first use only."""
         renderer = self._renderers.get(size)
         if renderer is None:
-            renderer = self._renderers[size] = mujoco.Renderer(self.model, size, size)
+            renderer = self._renderers[size] = CameraRenderer(self.model, size, size)
         renderer.update_scene(self.data, camera=camera or self.camera, scene_option=self._scene_option)
         return renderer.render()
 

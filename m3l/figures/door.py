@@ -22,6 +22,7 @@ from matplotlib.figure import Figure
 
 from m3l.envs.door import MAX_EPISODE_STEPS, VISUAL_GROUPS, DoorEnv
 from m3l.envs.door_oracle import DoorOracle
+from m3l.envs.rendering import CameraRenderer
 
 SIZE = 900
 # From the robot's right, facing the door and the hand on its handle.
@@ -40,7 +41,7 @@ class _HighRes:
         )
         model.vis.global_.offwidth = model.vis.global_.offheight = size
         model.vis.quality.offsamples = 4
-        self.renderer = mujoco.Renderer(model, size, size)
+        self.renderer = CameraRenderer(model, size, size)
         model.vis.global_.offwidth, model.vis.global_.offheight, model.vis.quality.offsamples = (
             saved
         )
