@@ -60,6 +60,8 @@ class TrainConfig(Strict):
     batch_size: PosInt = 512
     n_epochs: PosInt = 10
     learning_rate: float = Field(1e-4, gt=0)
+    lr_schedule: Literal["constant", "linear"] = Field(
+        "constant", description="release: constant; linear decays to 0 at total_steps (sb3's LinearSchedule)")
     gamma: float = Field(0.99, gt=0, le=1)
     gae_lambda: float = Field(0.95, ge=0, le=1)
     clip_range: float = Field(0.2, gt=0)

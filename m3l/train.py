@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 import torch as th
 import yaml
+from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecNormalize
 from tqdm.auto import tqdm
 
@@ -66,11 +68,20 @@ def resolve_device(name: str) -> str:
     return ("cuda" if th.cuda.is_available() else "cpu") if name == "auto" else name
 
 
+def learning_rate_schedule(t: Any) -> float | Schedule:
+    """A constant (the release) or a linear decay to 0 over ``total_steps``.
+
+    sb3 evaluates it on progress remaining, 1 - env steps / total_steps, which train_run keeps
+    counting across a resume, so a resumed run continues the same decay.
+    """
+    return t.learning_rate if t.lr_schedule == "constant" else LinearSchedule(t.learning_rate, 0.0, 1.0)
+
+
 def build_model(cfg: RunConfig, env: Any) -> PPOMAE:
     t, method = cfg.train, get_method(cfg.method)
     return PPOMAE(
         M3LPolicy, env,
-        learning_rate=t.learning_rate, n_steps=t.rollout // t.n_envs, batch_size=t.batch_size,
+        learning_rate=learning_rate_schedule(t), n_steps=t.rollout // t.n_envs, batch_size=t.batch_size,
         n_epochs=t.n_epochs, gamma=t.gamma, gae_lambda=t.gae_lambda, clip_range=t.clip_range,
         ent_coef=t.ent_coef, vf_coef=t.vf_coef, max_grad_norm=t.max_grad_norm, target_kl=t.target_kl,
         policy_kwargs=policy_kwargs(cfg), seed=cfg.seed, device=resolve_device(t.device), verbose=0,
@@ -90,6 +101,16 @@ def make_training_env(cfg: RunConfig) -> VecNormalize:
 
 # --- run directory --------------------------------------------------------------------------------
 
+def resolved(stored: dict[str, Any]) -> dict[str, Any]:
+    """A stored config through today's schema: fields added since it was written take their
+    defaults (which are the old behaviour), so a new option never orphans a finished run.
+    A config the schema no longer accepts is returned as it is and reported by the diff."""
+    try:
+        return RunConfig.model_validate(stored).to_dict()
+    except ValueError:
+        return stored
+
+
 def prepare_run_dir(cfg: RunConfig, run_dir: str | Path) -> Path:
     """Bind ``run_dir`` to ``cfg``: write config.yaml on first use, refuse a different config later."""
     run_dir = Path(run_dir)
@@ -99,7 +120,7 @@ def prepare_run_dir(cfg: RunConfig, run_dir: str | Path) -> Path:
     if config_file.exists():
         stored = yaml.safe_load(config_file.read_text()) or {}
         stored.pop("config_hash", None)
-        differing = diff_configs(stored, cfg.to_dict())
+        differing = diff_configs(resolved(stored), cfg.to_dict())
         if differing:
             raise ConfigMismatchError(
                 f"{run_dir} was created from a different config; differing fields: {', '.join(differing)}. "

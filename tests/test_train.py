@@ -176,3 +176,40 @@ def test_dry_run_and_run_selection(tmp_path, capsys):
     assert capsys.readouterr().out.count("\n") == 1
     assert run_main([str(spec), "--dry-run", "--run", "fake/x/seed9"]) == 2
     assert torch.get_num_threads() >= 1
+
+
+def test_linear_lr_schedule_decays_with_env_steps(tmp_path):
+    """train.lr_schedule: linear gives each update lr * (1 - env steps / total_steps), as sb3's
+    LinearSchedule on progress remaining; the constant default keeps the release's behaviour."""
+    spec_file = write_spec(tmp_path / "spec.yaml", train={"lr_schedule": "linear", "learning_rate": 1e-3})
+    cfg = parse_spec(yaml.safe_load(spec_file.read_text())).runs()[0]
+    train_run(cfg, tmp_path / "run", progress=False)
+    for path in list_checkpoints(tmp_path / "run"):
+        payload = load_checkpoint(path)
+        used = payload["optimizers"]["policy"]["param_groups"][0]["lr"]
+        expected = 1e-3 * (1 - payload["num_timesteps"] / cfg.train.total_steps)
+        assert used == pytest.approx(expected), (path.name, used, expected)
+    constant = parse_spec(yaml.safe_load(write_spec(tmp_path / "c.yaml").read_text())).runs()[0]
+    assert constant.train.lr_schedule == "constant"
+
+
+def test_unknown_lr_schedule_names_the_field(tmp_path):
+    from m3l.spec import SpecError
+
+    with pytest.raises(SpecError, match="train.lr_schedule"):
+        parse_spec(yaml.safe_load(write_spec(tmp_path / "s.yaml", train={"lr_schedule": "cosine"}).read_text()))
+
+
+def test_a_new_config_field_with_its_default_does_not_orphan_a_run(tmp_path):
+    """Runs written before a field existed (here: train.lr_schedule) resume and are not refused."""
+    spec_file = write_spec(tmp_path / "spec.yaml", train={"total_steps": 256})
+    cfg = parse_spec(yaml.safe_load(spec_file.read_text())).runs()[0]
+    run_dir = tmp_path / "run"
+    train_run(cfg, run_dir, progress=False)
+    config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    del config["train"]["lr_schedule"]  # what a run from before the field looks like
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(config))
+    longer = parse_spec(yaml.safe_load(write_spec(tmp_path / "s2.yaml").read_text())).runs()[0]
+    with pytest.raises(ConfigMismatchError, match="train.total_steps"):
+        train_run(longer, run_dir, progress=False)  # a real difference is still refused
+    train_run(cfg, run_dir, progress=False)  # the same run, resumed: accepted
