@@ -62,17 +62,51 @@ def bench_insertion(steps: int, resets: int) -> None:
           f"and cached), 'warm' = every later reset.")
 
 
+def bench_render(frames: int) -> None:
+    """64x64 insertion frames with the pads pressed: mujoco.Renderer against CameraRenderer, in turns."""
+    import mujoco
+
+    from m3l.envs.insertion import InsertionEnv
+    from m3l.envs.rendering import CameraRenderer
+
+    print(machine_line())
+    print(f"{'pads':>5} {'stock frames/s':>14} {'ours frames/s':>13} {'ratio':>6} {'same pixels':>11}")
+    for pads in (32, 8):
+        env = InsertionEnv(pad_resolution=pads, pegs=["square/square30"])
+        env.reset(seed=0)
+        for _ in range(15):
+            env.step(np.array([0.0, 0.0, -1.0]))  # grip + the peg on the floor: every taxel map is lit
+        renderers = {"stock": mujoco.Renderer(env.model, 64, 64), "ours": CameraRenderer(env.model, 64, 64)}
+        seconds, images = {name: 0.0 for name in renderers}, {}
+        for _ in range(frames // 10):  # interleaved, so that load changes hit both alike
+            for name, renderer in renderers.items():
+                t = time.perf_counter()
+                for _ in range(10):
+                    renderer.update_scene(env.data, camera=env.camera, scene_option=env._scene_option)
+                    images[name] = renderer.render()
+                seconds[name] += time.perf_counter() - t
+        rates = {name: frames / s for name, s in seconds.items()}
+        same = np.array_equal(images["stock"], images["ours"])
+        print(f"{pads:>5} {rates['stock']:14.1f} {rates['ours']:13.1f} {rates['ours'] / rates['stock']:5.1f}x {same!s:>11}")
+        for renderer in renderers.values():
+            renderer.close()
+        env.close()
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", nargs="+", default=["insertion", "door", "hand"],
                         choices=["insertion", "door", "hand"])
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--resets", type=int, default=50)
+    parser.add_argument("--frames", type=int, default=100)
     args = parser.parse_args(argv)
     for task in args.task:
         print(f"\n== {task} ==", flush=True)
         if task == "insertion":
             bench_insertion(args.steps, args.resets)
+            print("\n== insertion camera frames: stock renderer vs CameraRenderer (same run) ==", flush=True)
+            bench_render(args.frames)
         else:
             script = Path(__file__).with_name(f"{task}_throughput.py")
             if not script.exists():
