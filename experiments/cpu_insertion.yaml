@@ -13,7 +13,7 @@
 # What differs, and why (every change is a size, none makes the task easier):
 experiment: cpu_insertion
 tasks: [insertion]
-methods: [m3l]
+methods: [m3l, vision_only]   # vision_only: the same budget, run after m3l (issue 10)
 seeds: [0]
 
 train:
