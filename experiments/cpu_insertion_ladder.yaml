@@ -12,6 +12,7 @@
 #   paper         s = 0.1,   hole [0, 0.05]     the paper's (== cpu_insertion.yaml's task)
 include: cpu_insertion.yaml
 experiment: cpu_insertion_ladder
+methods: [m3l]                # the ladder locates where M3L stops; vision_only is in cpu_insertion.yaml
 
 variants:
   under_start: {env: {kwargs: {start_range: 0.0, hole_offset_range: [0.0, 0.0]}}}
