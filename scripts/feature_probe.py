@@ -39,7 +39,7 @@ def probe(path: Path, episodes: int, steps: int) -> dict[str, float | list[float
                     values.append(float(policy.value_net(latent_vf)))
                     means.append(policy.action_net(latent_pi)[0].numpy())
                 features.append(f[0].numpy())
-                action = oracle(env.unwrapped._info()) if oracle else rng.uniform(-1, 1, env.action_space.shape)
+                action = oracle(info) if oracle else rng.uniform(-1, 1, env.action_space.shape)
                 obs, _, terminated, truncated, info = env.step(action)
                 if terminated or truncated:
                     break

@@ -9,6 +9,7 @@ import pytest
 import yaml
 from test_train import write_spec
 
+from m3l.checkpoint import list_checkpoints
 from m3l.spec import parse_spec
 from m3l.train import train_run
 
@@ -26,7 +27,7 @@ def test_probe_reports_every_checkpoint_end(tmp_path, capsys):
     cfg = parse_spec(yaml.safe_load(write_spec(tmp_path / "spec.yaml", train={"total_steps": 256}).read_text())).runs()[0]
     train_run(cfg, tmp_path / "run", progress=False)
     probe = load_script()
-    result = probe.probe(sorted((tmp_path / "run" / "checkpoints").glob("*.pt"))[-1], episodes=1, steps=6)
+    result = probe.probe(list_checkpoints(tmp_path / "run")[-1], episodes=1, steps=6)
     assert result["states"] == 6
     assert result["feature_variation"] > 0  # the fake env's observations change every step
     assert len(result["action_mean_std"]) == 3
