@@ -50,7 +50,7 @@ def probe(path: Path, episodes: int, steps: int) -> dict[str, float | list[float
         "states": len(f),
         "feature_variation": float(f.std(0).mean() / np.abs(f.mean(0)).mean()),
         "value_std": float(np.std(values)),
-        "action_mean_std": np.array(means).std(0).round(5).tolist(),
+        "action_mean_std": [round(float(v), 5) for v in np.array(means, dtype=np.float64).std(0)],
     }
 
 
