@@ -215,6 +215,8 @@ def plot_learning_curves(curves: pd.DataFrame) -> Figure:
                 present = [k for k in lines if k in set(sub["_line"])]
                 if present:
                     _draw_curves(ax, sub, "_line", present, colours, labels)
+                if metric == "success_rate":
+                    ax.set_ylim(-0.02, 1.02)  # a rate: never an axis around 0 that invents negative rates
                 if row == 0:
                     ax.set_title(TASK_LABELS.get(task, task))
                 if col == 0:
