@@ -30,7 +30,8 @@ import torch
 from gymnasium import spaces
 
 from m3l.atomic import atomic_write_bytes
-from m3l.config import RunConfig
+from m3l.config import RunConfig, resolve_stored
+from m3l.config import config_hash as compute_hash
 from m3l.methods import get_method
 from m3l.models.policy import M3LPolicy
 
@@ -157,15 +158,6 @@ def list_checkpoints(run_dir: str | Path) -> list[Path]:
     return [p for _, p in sorted(found)]
 
 
-def resolved_hash(payload: dict[str, Any]) -> str:
-    """The hash of a checkpoint's config under today's schema (new fields at their defaults), so
-    that adding an option does not make every earlier checkpoint look foreign to its own run."""
-    try:
-        return RunConfig.model_validate(payload["config"]).config_hash()
-    except ValueError:
-        return payload["config_hash"]
-
-
 def latest_valid_checkpoint(run_dir: str | Path, config_hash: str | None = None) -> tuple[Path, dict] | None:
     """Newest checkpoint that loads and belongs to ``config_hash``; skipped ones are warned about."""
     for path in reversed(list_checkpoints(run_dir)):
@@ -174,7 +166,7 @@ def latest_valid_checkpoint(run_dir: str | Path, config_hash: str | None = None)
         except CheckpointError as err:
             warnings.warn(f"skipping invalid checkpoint: {err}", stacklevel=2)
             continue
-        if config_hash is not None and resolved_hash(payload) != config_hash:
+        if config_hash is not None and compute_hash(resolve_stored(payload["config"])) != config_hash:
             warnings.warn(f"skipping {path}: made from another config", stacklevel=2)
             continue
         return path, payload

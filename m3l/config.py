@@ -178,6 +178,17 @@ class RunConfig(Strict):
         return config_hash(self.to_dict())
 
 
+def resolve_stored(stored: dict[str, Any]) -> dict[str, Any]:
+    """A stored run config through today's schema: fields added since it was written take their
+    defaults (which are the old behaviour), so a new option never orphans a run directory or its
+    checkpoints. A config the schema no longer accepts is returned as it is, for the caller's
+    diff or hash check to report."""
+    try:
+        return RunConfig.model_validate(stored).to_dict()
+    except ValueError:
+        return stored
+
+
 def config_hash(cfg: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
 

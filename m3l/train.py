@@ -38,6 +38,7 @@ from m3l.checkpoint import (  # build_policy, policy_kwargs: importable from her
     policy_kwargs,
     save_checkpoint,
 )
+from m3l.config import resolve_stored
 from m3l.envfactory import make_vec_env
 from m3l.methods import get_method
 from m3l.models.policy import M3LPolicy
@@ -101,16 +102,6 @@ def make_training_env(cfg: RunConfig) -> VecNormalize:
 
 # --- run directory --------------------------------------------------------------------------------
 
-def resolved(stored: dict[str, Any]) -> dict[str, Any]:
-    """A stored config through today's schema: fields added since it was written take their
-    defaults (which are the old behaviour), so a new option never orphans a finished run.
-    A config the schema no longer accepts is returned as it is and reported by the diff."""
-    try:
-        return RunConfig.model_validate(stored).to_dict()
-    except ValueError:
-        return stored
-
-
 def prepare_run_dir(cfg: RunConfig, run_dir: str | Path) -> Path:
     """Bind ``run_dir`` to ``cfg``: write config.yaml on first use, refuse a different config later."""
     run_dir = Path(run_dir)
@@ -120,7 +111,7 @@ def prepare_run_dir(cfg: RunConfig, run_dir: str | Path) -> Path:
     if config_file.exists():
         stored = yaml.safe_load(config_file.read_text()) or {}
         stored.pop("config_hash", None)
-        differing = diff_configs(resolved(stored), cfg.to_dict())
+        differing = diff_configs(resolve_stored(stored), cfg.to_dict())
         if differing:
             raise ConfigMismatchError(
                 f"{run_dir} was created from a different config; differing fields: {', '.join(differing)}. "
