@@ -121,6 +121,28 @@ def test_channel_stacking_frame_major():
     assert inputs["tactile0"][0, :, 0, 0].tolist() == [0.5] * 6
 
 
+def test_split_obs_is_channels_last_with_the_plain_values():
+    """The convs' fast layout must not change a single input value or the channel order."""
+    enc = MultimodalEncoder(num_tactile=2, frame_stack=3, dim=16, depth=1, heads=2, mlp_dim=16)
+    g = torch.Generator().manual_seed(0)
+    image = torch.randint(0, 256, (4, 3, 64, 64, 3), dtype=torch.uint8, generator=g)
+    tac = torch.randn(4, 3, 6, 32, 32, generator=g)
+    inputs = enc.split_obs({"image": image, "tactile": tac})
+    plain_image = image.float().permute(0, 1, 4, 2, 3).reshape(4, 9, 64, 64) / 255.0
+    plain_tac = ((tac + 1.0) / 2.0).reshape(4, 3, 2, 3, 32, 32)
+    assert torch.equal(inputs["image"], plain_image)
+    for s in range(2):
+        assert torch.equal(inputs[f"tactile{s}"], plain_tac[:, :, s].reshape(4, 9, 32, 32))
+    for x in inputs.values():
+        assert x.is_contiguous(memory_format=torch.channels_last)
+    # patchify reads either layout the same way
+    assert torch.equal(patchify(inputs["image"], 8), patchify(plain_image.contiguous(), 8))
+    # and the convs give the same features up to float summation order
+    tokens, plain = enc.tokenize(inputs), enc.tokenize({k: v.contiguous() for k, v in inputs.items()})
+    for name in tokens:
+        torch.testing.assert_close(tokens[name], plain[name], rtol=1e-5, atol=1e-6)
+
+
 def test_loss_scores_all_or_only_masked_patches():
     enc = MultimodalEncoder(num_tactile=0, frame_stack=1, dim=16, depth=1, heads=2, mlp_dim=16)
     pred, target = torch.zeros(2, 64, 5), torch.zeros(2, 64, 5)

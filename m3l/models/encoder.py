@@ -99,8 +99,10 @@ def early_cnn(in_channels: int, dim: int, tactile: bool) -> nn.Sequential:
 def patchify(x: torch.Tensor, patch: int) -> torch.Tensor:
     """(B, C, H, W) -> (B, patches, patch*patch*C), patches row-major, channel fastest inside."""
     b, c, h, w = x.shape
-    x = x.reshape(b, c, h // patch, patch, w // patch, patch)
-    return x.permute(0, 2, 4, 3, 5, 1).reshape(b, (h // patch) * (w // patch), patch * patch * c)
+    # Through the (B, H, W, C) view: free for the channels-last inputs of split_obs, and the
+    # copy below then reads runs of C contiguous values instead of gathering every channel.
+    x = x.permute(0, 2, 3, 1).reshape(b, h // patch, patch, w // patch, patch, c)
+    return x.permute(0, 1, 3, 2, 4, 5).reshape(b, (h // patch) * (w // patch), patch * patch * c)
 
 
 class MultimodalEncoder(nn.Module):
@@ -137,15 +139,23 @@ class MultimodalEncoder(nn.Module):
 
         Images arrive as 0..255 (uint8 storage); taxels as symlog forces, mapped by (x+1)/2 as in
         the release's loader (REFERENCE 1.1). Channel index = 3 * frame + component.
+
+        The inputs are laid out channels-last ((B, H, W, C) in memory, shape (B, C, H, W)): the
+        image arrives that way, so the layout costs one copy as before, and oneDNN's convolutions
+        (the backward of the first one above all) run about twice as fast on it. Values are
+        unchanged; only the order of the convolutions' float sums differs.
         """
-        image = obs["image"].float()
+        image = obs["image"]
         b, k = image.shape[:2]
-        out = {"image": image.permute(0, 1, 4, 2, 3).reshape(b, 3 * k, IMAGE_SIZE, IMAGE_SIZE) / 255.0}
+        # (B, k, H, W, 3) -> (B, H, W, k, 3) -> (B, H, W, 3k), viewed as (B, 3k, H, W)
+        image = image.permute(0, 2, 3, 1, 4).reshape(b, IMAGE_SIZE, IMAGE_SIZE, 3 * k).permute(0, 3, 1, 2)
+        out = {"image": image.float() / 255.0}
         if self.num_tactile and "tactile" in obs:
-            tac = (obs["tactile"].float() + 1.0) / 2.0
-            tac = tac.reshape(b, k, self.num_tactile, 3, TACTILE_SIZE, TACTILE_SIZE)
+            tac = obs["tactile"].reshape(b, k, self.num_tactile, 3, TACTILE_SIZE, TACTILE_SIZE)
+            # (S, B, H, W, k, 3): each sensor's maps channels-last, as the image, one block each
+            tac = (tac.permute(2, 0, 4, 5, 1, 3).contiguous().float() + 1.0) / 2.0
             for s in range(self.num_tactile):
-                out[f"tactile{s}"] = tac[:, :, s].reshape(b, 3 * k, TACTILE_SIZE, TACTILE_SIZE)
+                out[f"tactile{s}"] = tac[s].reshape(b, TACTILE_SIZE, TACTILE_SIZE, 3 * k).permute(0, 3, 1, 2)
         return out
 
     def tokenize(self, inputs: dict[str, torch.Tensor], streams: list[str] | None = None) -> dict[str, torch.Tensor]:
