@@ -17,17 +17,29 @@ the estimate says so. Replace any constant with the figure your nodes give:
 
 The update constants are for the paper's model (dim 256, depth 4, decoder 3); other model sizes
 scale roughly with the parameter count, which the estimate applies as a first-order correction.
+
+What is left to pay depends on what is already on disk, so this module also judges each run
+directory (:func:`run_state`: todo, partial, done or stale). The same verdict is what
+``--dry-run`` prints and what :mod:`m3l.report` checks before it aggregates, so that no stage
+reports, counts or aggregates a run trained from another config than the spec's.
 """
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import Any, Literal
 
-from m3l.config import ModelConfig, RunConfig, SlurmConfig
+import yaml
+
+from m3l.checkpoint import latest_valid_checkpoint
+from m3l.config import ModelConfig, RunConfig, SlurmConfig, resolve_stored
 from m3l.launch import cpus_for
 from m3l.methods import get_method
+from m3l.spec import diff_configs
+from m3l.train import is_done
 
 
 @dataclass(frozen=True)
@@ -70,6 +82,56 @@ THROUGHPUT: dict[str, Constant] = {
     "inference_gpu": Constant(0.004, "s/step", "assumed (kernel-launch bound at batch 8)", False),
 }
 
+
+# --- what is on disk ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RunState:
+    """A run directory as the spec's config sees it; ``str()`` is the dry-run's state column."""
+
+    status: Literal["todo", "partial", "done", "stale"]
+    steps: int = 0  # env steps already trained and kept (newest valid checkpoint; total when done)
+    total: int = 0
+    differs: tuple[str, ...] = ()  # stale: the dotted fields where the stored config differs
+
+    def __str__(self) -> str:
+        if self.status == "stale":
+            return f"stale (differs: {', '.join(self.differs)})"
+        if self.status == "partial":
+            return f"partial ({self.steps}/{self.total} steps)"
+        return self.status
+
+
+def stored_config_differences(cfg: RunConfig, run_dir: str | Path) -> list[str]:
+    """Fields where ``run_dir``'s config.yaml differs from ``cfg``, compared exactly as
+    :func:`m3l.train.prepare_run_dir` compares them before it refuses to train (stored config
+    read through today's schema, then :func:`m3l.spec.diff_configs`), but without writing or
+    cleaning anything: a dry run or a report must not touch a directory a trainer may be using.
+    A directory without config.yaml is not bound to any config yet, so nothing differs."""
+    config_file = Path(run_dir) / "config.yaml"
+    if not config_file.is_file():
+        return []
+    stored = yaml.safe_load(config_file.read_text()) or {}
+    stored.pop("config_hash", None)
+    return diff_configs(resolve_stored(stored), cfg.to_dict())
+
+
+def run_state(cfg: RunConfig, run_dir: str | Path, *, count_steps: bool = True) -> RunState:
+    """What training ``cfg`` into ``run_dir`` would do: refuse it (stale), skip it (done), resume it
+    (partial, from the steps of the newest checkpoint that loads and belongs to this config, as
+    the trainer picks it) or start it (todo). ``count_steps=False`` skips reading checkpoints
+    for callers that only need to know whether the run may be used at all."""
+    total = cfg.train.total_steps
+    differs = stored_config_differences(cfg, run_dir)
+    if differs:
+        return RunState("stale", total=total, differs=tuple(differs))
+    if is_done(run_dir):
+        return RunState("done", steps=total, total=total)
+    if count_steps:
+        found = latest_valid_checkpoint(run_dir, cfg.config_hash())
+        if found is not None:
+            return RunState("partial", steps=int(found[1]["num_timesteps"]), total=total)
+    return RunState("todo", total=total)
 
 
 def parse_overrides(items: list[str] | None) -> dict[str, float]:
@@ -122,8 +184,10 @@ class RunCost:
         return self.wall_h * self.gpus
 
 
-def run_cost(cfg: RunConfig, slurm: SlurmConfig, overrides: dict[str, float] | None = None) -> RunCost:
-    """Estimated cost of one run on a node with the resources of ``slurm``."""
+def run_cost(cfg: RunConfig, slurm: SlurmConfig, overrides: dict[str, float] | None = None,
+             steps_done: int = 0) -> RunCost:
+    """Estimated cost of one run on a node with the resources of ``slurm``; a resumed run pays only
+    for the ``total_steps - steps_done`` env steps it has left."""
     overrides = overrides or {}
     used: list[str] = []
 
@@ -132,31 +196,43 @@ def run_cost(cfg: RunConfig, slurm: SlurmConfig, overrides: dict[str, float] | N
         return overrides.get(name, THROUGHPUT[name].value)
 
     t = cfg.train
+    steps = max(t.total_steps - steps_done, 0)
     obs = get_method(cfg.method).state_type
     key = f"env_{cfg.task}_{obs}"
     if key not in THROUGHPUT:  # a task without a benchmark (e.g. a test task): insertion's rate
         key = f"env_insertion_{obs}"
     device = "gpu" if slurm.gpus and t.device != "cpu" else "cpu"
     env_rate = t.n_envs * const(key) * (const("env_scaling") if t.n_envs > 1 else 1.0)
-    rollout_s = t.total_steps / env_rate + (t.total_steps / t.n_envs) * const(f"inference_{device}")
-    update_s = t.total_steps * t.n_epochs / const(f"update_{device}") * _model_scale(cfg)
+    rollout_s = steps / env_rate + (steps / t.n_envs) * const(f"inference_{device}")
+    update_s = steps * t.n_epochs / const(f"update_{device}") * _model_scale(cfg)
     assumed = tuple(sorted({n for n in used if n not in overrides and not THROUGHPUT[n].measured}))
     measured = tuple(sorted({n for n in used if n not in overrides and THROUGHPUT[n].measured}))
-    return RunCost(cfg.run_id, t.total_steps, cpus_for(cfg, slurm), slurm.gpus if device == "gpu" else 0,
+    return RunCost(cfg.run_id, steps, cpus_for(cfg, slurm), slurm.gpus if device == "gpu" else 0,
                    rollout_s / 3600, update_s / 3600, assumed, measured)
 
 
 def format_estimate(runs: list[RunConfig], slurm: SlurmConfig, overrides: dict[str, float] | None = None,
-                    done: set[str] | None = None) -> str:
-    """The cost block that ``--dry-run`` prints; ``done`` run ids are listed but not counted."""
-    done = done or set()
-    costs = [run_cost(cfg, slurm, overrides) for cfg in runs]
-    todo = [c for c in costs if c.run_id not in done]
+                    done: set[str] | None = None, states: Mapping[str, RunState] | None = None) -> str:
+    """The cost block that ``--dry-run`` prints. Runs that ``done`` names, or whose ``states``
+    (run id -> :func:`run_state`) say done, are listed but not counted; a partial run counts only
+    the steps it has left; a stale one counts in full, since it can only be trained afresh."""
+    states = dict(states or {})
+    for run_id in done or ():
+        states[run_id] = RunState("done")
+    costs = [run_cost(cfg, slurm, overrides, states[cfg.run_id].steps
+                      if cfg.run_id in states and states[cfg.run_id].status == "partial" else 0)
+             for cfg in runs]
+    finished = {r for r, st in states.items() if st.status == "done"}
+    todo = [c for c in costs if c.run_id not in finished]
     steps = sum(c.env_steps for c in todo)
     cpu_h, gpu_h = sum(c.cpu_h for c in todo), sum(c.gpu_h for c in todo)
     longest = max((c.wall_h for c in todo), default=0.0)
+    counts = {kind: sum(1 for c in costs if c.run_id in states and states[c.run_id].status == kind)
+              for kind in ("done", "partial", "stale")}
+    extra = "".join(f", {counts[k]} {label}" for k, label in
+                    (("partial", "partial: only the steps left"), ("stale", "stale: in full")) if counts[k])
     lines = [
-        f"cost: {len(todo)} run(s) to train ({len(costs) - len(todo)} done), {steps:,} env steps",
+        f"cost: {len(todo)} run(s) to train ({len(costs) - len(todo)} done{extra}), {steps:,} env steps",
         (f"cost: ~{cpu_h:,.1f} CPU-hours, ~{gpu_h:,.1f} GPU-hours; longest run ~{longest:.1f} h wall "
          f"(per run: {todo[0].cpus if todo else 0} CPU, {todo[0].gpus if todo else 0} GPU)"),
     ]

@@ -8,7 +8,9 @@ Stages (default ``all``, in this order):
   ``results/<experiment>/summary.csv`` (mean +- s.e. over seeds of per-seed means, the paper's
   statistic), ``robust.csv`` (rliable IQM/mean with stratified-bootstrap CIs and probability of
   improvement), ``curves.csv`` (learning curves on a common step grid) and ``auc.csv`` (per-seed
-  normalised area under the success curve). A run without ``eval.csv`` is an error naming it.
+  normalised area under the success curve). A run without ``eval.csv`` is an error naming it, and
+  so is a run whose stored config differs from the spec's (``stale (differs: FIELD)``, as
+  ``m3l.run --dry-run`` says).
 * ``claims``: ``results/<experiment>/claims.md``, the paper's section 6 claims checked with the
   rule of :mod:`m3l.claims`; the frame-stack claim reads the frame-stack experiment's tables.
 * ``figures``: PDFs under the figures directory (``report.figures_dir`` of the spec, default
@@ -72,6 +74,22 @@ def mae_run(spec: Spec) -> RunConfig | None:
 
 # --- aggregate --------------------------------------------------------------------------------------
 
+def refuse_stale_runs(spec: Spec, results_root: str | Path, runs: list[RunConfig] | None = None) -> None:
+    """Tables built from a run trained with another config would report numbers of an experiment
+    nobody asked for under this spec's name; the verdict is ``m3l.run --dry-run``'s."""
+    from m3l.cost import run_state  # noqa: PLC0415 (the Snakefile imports this module; keep that cheap)
+
+    stale = [(cfg, st) for cfg in (spec.runs() if runs is None else runs)
+             if (st := run_state(cfg, cfg.run_dir(results_root), count_steps=False)).status == "stale"]
+    if stale:
+        raise ReportError(
+            f"experiment {spec.experiment}: {len(stale)} run(s) bound to another config than the spec's: "
+            + "; ".join(f"{cfg.run_id} ({cfg.run_dir(results_root)}): {st}" for cfg, st in stale[:10])
+            + (" ..." if len(stale) > 10 else "")
+            + ". Retrain them (python -m m3l.run SPEC --archive-stale), or use another experiment name "
+              "or results root")
+
+
 def _eval_files(spec: Spec, results_root: str | Path) -> list[Path]:
     files, missing = [], []
     for cfg in spec.runs():
@@ -102,6 +120,7 @@ def aggregate(spec: Spec, results_root: str | Path = "results") -> dict[str, Pat
     """Write summary/robust/curves/auc CSVs of ``spec`` under results/<experiment>/."""
     from m3l import aggregate as ag  # noqa: PLC0415
 
+    refuse_stale_runs(spec, results_root)
     rc, out_dir = report_config(spec), experiment_dir(spec, results_root)
     evals = ag.load_eval(_eval_files(spec, results_root))
     logs = ag.load_train_logs(_train_log_identities(spec, results_root))
@@ -196,6 +215,7 @@ def _mae_figure(spec: Spec, results_root: str | Path, out: Path) -> Path:
         mc = report_config(spec).mae
         raise ReportError(f"report.mae: no run {mc.task or spec.tasks[0]}/{mc.method}/seed"
                           f"{mc.seed if mc.seed is not None else spec.seed_list[0]} in this spec")
+    refuse_stale_runs(spec, results_root, [cfg])
     found = list_checkpoints(cfg.run_dir(results_root))
     if not found:
         raise ReportError(f"run {cfg.run_id}: no checkpoints in {cfg.run_dir(results_root) / 'checkpoints'}")

@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from m3l.cost import add_cost_arguments, format_estimate, parse_overrides
+from m3l.cost import add_cost_arguments, format_estimate, parse_overrides, run_state
 from m3l.evaluate import EvalError, evaluate_spec
 from m3l.launch import RunLockedError, add_launcher_arguments, launch, run_lock
 from m3l.spec import RunConfig, SpecError, load_spec, select
@@ -49,11 +49,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if args.dry_run:
+        states = {cfg.run_id: run_state(cfg, cfg.run_dir(args.results_root)) for cfg in runs}
         for cfg in runs:
-            state = "done" if is_done(cfg.run_dir(args.results_root)) else "todo"
-            print(f"{cfg.run_id}\t{cfg.run_dir(args.results_root)}\t{state}")
-        done = {cfg.run_id for cfg in runs if is_done(cfg.run_dir(args.results_root))}
-        print(format_estimate(runs, spec.slurm, overrides, done), file=sys.stderr)
+            print(f"{cfg.run_id}\t{cfg.run_dir(args.results_root)}\t{states[cfg.run_id]}")
+        print(format_estimate(runs, spec.slurm, overrides, states=states), file=sys.stderr)
         return 0
     if args.stage == "eval":
         return _evaluate(spec, runs, args)
