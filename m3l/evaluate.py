@@ -50,14 +50,19 @@ from m3l import video
 from m3l.atomic import atomic_write_json, atomic_write_text
 from m3l.checkpoint import CheckpointError, list_checkpoints, load_policy
 from m3l.config import CONDITIONS, EvalConfig, RunConfig, Spec, SpecError, config_hash
+from m3l.device import DeviceError, describe_device, resolve_device, startup_line
 from m3l.envfactory import get_task, make_env
 from m3l.spec import load_spec, select
 
 EVAL_FILE, PROVENANCE_FILE = "eval.csv", "eval.json"
+EVAL_PRECISION = "fp32"  # the checkpoints' training precision may differ; the forward here is fp32
 COLUMNS = ["task", "method", "seed", "checkpoint_step", "condition", "episode", "return", "success",
            "length", "frame_stack", "deterministic", "episode_seed"]
 PACKAGES = ("m3l", "torch", "numpy", "mujoco", "gymnasium", "stable-baselines3", "robosuite",
             "gymnasium-robotics", "pandas", "pydantic")
+
+
+EXIT_EVAL = 4  # see the module docstring; m3l.run --stage eval exits with the same code
 
 
 class EvalError(RuntimeError):
@@ -153,33 +158,37 @@ def checked_policy(cfg: RunConfig, path: Path, device: str) -> Any:
     return policy
 
 
-def _checkpoints_and_envs(cfg: RunConfig, run_dir: Path, eval_cfg: EvalConfig) -> tuple[list[Path], dict]:
-    """The checkpoints to evaluate and one env per condition, shared by tables and videos so that
-    both see the same checkpoints, threads and episode starts."""
+def _checkpoints_and_envs(cfg: RunConfig, run_dir: Path, eval_cfg: EvalConfig,
+                          log: Any) -> tuple[list[Path], dict, dict[str, Any]]:
+    """The checkpoints to evaluate, one env per condition and the device record, shared by tables
+    and videos so that both see the same checkpoints, device, threads and episode starts."""
     import torch as th
 
+    device = resolve_device(eval_cfg.device, "eval.device")  # a missing GPU is an error, not a CPU
     checkpoints = select_checkpoints(cfg.run_id, run_dir, eval_cfg.checkpoints, eval_cfg.require_done)
     if cfg.train.torch_threads:
         th.set_num_threads(cfg.train.torch_threads)
-    return checkpoints, {c: make_env(cfg.task, cfg, cfg.seed, c) for c in eval_cfg.conditions}
+    info = describe_device(device, eval_cfg.device, EVAL_PRECISION)
+    print(startup_line(f"{cfg.run_id}: evaluating", info, "eval.device"), file=log, flush=True)
+    return checkpoints, {c: make_env(cfg.task, cfg, cfg.seed, c) for c in eval_cfg.conditions}, info
 
 
 # --- one run ----------------------------------------------------------------------------------------
 
 def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | None = None, *,
-                 spec_digest: str | None = None, log: Any = sys.stderr) -> Path:
+                 spec_digest: str | None = None, log: Any = None) -> Path:
     """Evaluate one run into ``run_dir/eval.csv`` (+ ``eval.json``); returns the csv path."""
     import torch as th
 
-    eval_cfg = eval_cfg or EvalConfig()
+    eval_cfg, log = eval_cfg or EvalConfig(), log or sys.stderr  # stderr as it is now (capture, redirect)
     run_dir = Path(run_dir)
-    checkpoints, envs = _checkpoints_and_envs(cfg, run_dir, eval_cfg)
+    checkpoints, envs, device_info = _checkpoints_and_envs(cfg, run_dir, eval_cfg, log)
     started = time.time()
     rows: list[dict[str, Any]] = []
     used: list[dict[str, Any]] = []
     try:
         for path in checkpoints:
-            policy = checked_policy(cfg, path, eval_cfg.device)
+            policy = checked_policy(cfg, path, device_info["device"])
             step = int(path.stem.split("_")[1])
             used.append({"file": str(path.relative_to(run_dir)), "step": step, "sha256": sha256_file(path)})
             for condition, env in envs.items():
@@ -210,8 +219,8 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
         "experiment": cfg.experiment, "config_hash": cfg.config_hash(), "spec_hash": spec_digest,
         "eval": eval_cfg.model_dump(mode="json"), "eval_hash": eval_cfg.config_hash(),
         # The checkpoints were trained at this precision; the evaluation forward always runs fp32.
-        "train_precision": {"amp": cfg.train.amp}, "eval_precision": "fp32",
-        "checkpoints": used, "n_rows": len(rows), "git": git_state(), "packages": package_versions(),
+        "train_precision": {"amp": cfg.train.amp}, "eval_precision": EVAL_PRECISION,
+        "device": device_info, "checkpoints": used, "n_rows": len(rows), "git": git_state(), "packages": package_versions(),
         "host": platform.node(), "seconds": round(time.time() - started, 2),
         "finished_at": datetime.datetime.now(datetime.UTC).isoformat(),
     }
@@ -232,6 +241,7 @@ def evaluate_spec(spec: Spec, runs: list[RunConfig], results_root: str | Path = 
     """Evaluate ``runs`` (of ``spec``) one after another; every failure is collected and
     reported together at the end so that one missing run does not hide the others."""
     eval_cfg, digest, written, errors = spec_eval_config(spec), spec_hash(spec), [], []
+    resolve_device(eval_cfg.device, "eval.device")  # once, before any run is started
     for i, cfg in enumerate(runs, 1):
         run_dir = cfg.run_dir(results_root)
         if skip_existing and _up_to_date(run_dir, cfg, eval_cfg):
@@ -258,7 +268,7 @@ def _up_to_date(run_dir: Path, cfg: RunConfig, eval_cfg: EvalConfig) -> bool:
 # --- videos -------------------------------------------------------------------------------------------
 
 def record_run_videos(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig, episodes: int,
-                      log: Any = sys.stderr) -> Path:
+                      log: Any = None) -> Path:
     """MP4s of the first ``episodes`` evaluation episodes of each evaluated checkpoint and
     condition of one run (:mod:`m3l.video`); returns ``videos/index.csv``, written last.
 
@@ -268,14 +278,14 @@ def record_run_videos(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig,
 
     if episodes < 1:
         raise ValueError(f"videos need at least one episode, got {episodes}")
-    run_dir = Path(run_dir)
+    run_dir, log = Path(run_dir), log or sys.stderr
     out_dir = run_dir / video.VIDEO_DIR
-    checkpoints, envs = _checkpoints_and_envs(cfg, run_dir, eval_cfg)
+    checkpoints, envs, device_info = _checkpoints_and_envs(cfg, run_dir, eval_cfg, log)
     n_sensors = get_task(cfg.task).num_tactile
     rows: list[dict[str, Any]] = []
     try:
         for path in checkpoints:
-            policy = checked_policy(cfg, path, eval_cfg.device)
+            policy = checked_policy(cfg, path, device_info["device"])
             step = int(path.stem.split("_")[1])
             for condition, env in envs.items():
                 for k in range(episodes):
@@ -305,6 +315,7 @@ def record_run_videos(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig,
 def record_videos(spec: Spec, runs: list[RunConfig], results_root: str | Path, episodes: int) -> list[Path]:
     """:func:`record_run_videos` for each run; failures are collected, as in :func:`evaluate_spec`."""
     eval_cfg, written, errors = spec_eval_config(spec), [], []
+    resolve_device(eval_cfg.device, "eval.device")
     for i, cfg in enumerate(runs, 1):
         print(f"[{i}/{len(runs)}] videos of {cfg.run_id}", file=sys.stderr)
         try:
@@ -343,9 +354,12 @@ def main(argv: list[str] | None = None) -> int:
             record_videos(spec, runs, args.results_root, args.video)
         else:
             evaluate_spec(spec, runs, args.results_root, args.skip_evaluated)
-    except (SpecError, EvalError) as err:
+    except (SpecError, DeviceError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except EvalError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_EVAL
     return 0
 
 

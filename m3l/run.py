@@ -17,7 +17,8 @@ import time
 from pathlib import Path
 
 from m3l.cost import add_cost_arguments, format_estimate, parse_overrides, run_state
-from m3l.evaluate import EvalError, evaluate_spec
+from m3l.device import DeviceError, resolve_device
+from m3l.evaluate import EvalError, evaluate_spec, spec_eval_config
 from m3l.launch import RunLockedError, add_launcher_arguments, launch, run_lock
 from m3l.spec import RunConfig, SpecError, load_spec, select
 from m3l.train import ConfigMismatchError, is_done, prepare_run_dir, train_run
@@ -54,6 +55,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{cfg.run_id}\t{cfg.run_dir(args.results_root)}\t{states[cfg.run_id]}")
         print(format_estimate(runs, spec.slurm, overrides, states=states), file=sys.stderr)
         return 0
+    try:  # a device that is not here: refused before a run directory is made or a run started
+        if args.stage != "eval" and args.launcher != "slurm":  # SLURM jobs check on their node
+            for cfg in runs:
+                if not is_done(cfg.run_dir(args.results_root)):
+                    resolve_device(cfg.train.device, "train.device")
+        if args.stage == "eval" or (args.stage == "all" and args.launcher != "slurm"):
+            resolve_device(spec_eval_config(spec).device, "eval.device")
+    except DeviceError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     if args.stage == "eval":
         return _evaluate(spec, runs, args)
     try:  # refuse every mismatching directory before spending hours on the first runs
@@ -91,6 +102,9 @@ def main(argv: list[str] | None = None) -> int:
 def _evaluate(spec, runs: list[RunConfig], args: argparse.Namespace) -> int:
     try:
         evaluate_spec(spec, runs, args.results_root, skip_existing=args.skip_evaluated)
+    except DeviceError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     except EvalError as err:
         print(f"error: {err}", file=sys.stderr)
         return 4

@@ -16,6 +16,7 @@ import json
 import math
 import os
 import random
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -39,6 +40,7 @@ from m3l.checkpoint import (  # build_policy, policy_kwargs: importable from her
     save_checkpoint,
 )
 from m3l.config import resolve_stored
+from m3l.device import describe_device, resolve_device, startup_line
 from m3l.envfactory import make_vec_env
 from m3l.methods import get_method
 from m3l.models.policy import M3LPolicy
@@ -65,8 +67,8 @@ def derived_seed(seed: int, *purpose: int) -> int:
     return int(np.random.SeedSequence([seed, *purpose]).generate_state(1)[0])
 
 
-def resolve_device(name: str) -> str:
-    return ("cuda" if th.cuda.is_available() else "cpu") if name == "auto" else name
+def precision(cfg: RunConfig) -> str:
+    return "bf16 autocast (fp32 weights)" if cfg.train.amp == "bf16" else "fp32"
 
 
 def learning_rate_schedule(t: Any) -> float | Schedule:
@@ -78,14 +80,17 @@ def learning_rate_schedule(t: Any) -> float | Schedule:
     return t.learning_rate if t.lr_schedule == "constant" else LinearSchedule(t.learning_rate, 0.0, 1.0)
 
 
-def build_model(cfg: RunConfig, env: Any) -> PPOMAE:
+def build_model(cfg: RunConfig, env: Any, device: th.device | None = None) -> PPOMAE:
+    """The learner; ``device`` defaults to ``train.device`` checked by :func:`m3l.device.resolve_device`
+    (sb3 alone would put a model meant for a missing GPU on the CPU without a word)."""
     t, method = cfg.train, get_method(cfg.method)
+    device = device if device is not None else resolve_device(t.device, "train.device")
     return PPOMAE(
         M3LPolicy, env,
         learning_rate=learning_rate_schedule(t), n_steps=t.rollout // t.n_envs, batch_size=t.batch_size,
         n_epochs=t.n_epochs, gamma=t.gamma, gae_lambda=t.gae_lambda, clip_range=t.clip_range,
         ent_coef=t.ent_coef, vf_coef=t.vf_coef, max_grad_norm=t.max_grad_norm, target_kl=t.target_kl,
-        policy_kwargs=policy_kwargs(cfg), seed=cfg.seed, device=resolve_device(t.device), verbose=0,
+        policy_kwargs=policy_kwargs(cfg), seed=cfg.seed, device=device, verbose=0,
         rollout_buffer_class=CompactDictRolloutBuffer,
         rollout_buffer_kwargs={"tactile_dtype": t.tactile_dtype, "seed": derived_seed(cfg.seed, 1)},
         reconstruction=method.reconstruction, update=t.update, rep_steps=t.rep_steps,
@@ -102,6 +107,11 @@ def make_training_env(cfg: RunConfig) -> VecNormalize:
 
 # --- run directory --------------------------------------------------------------------------------
 
+# Top-level keys of config.yaml that describe the run rather than define it: they are left out of
+# the comparison with the spec (and of the hash), so recording them never orphans a run directory.
+RECORD_KEYS = ("config_hash", "devices_used")
+
+
 def prepare_run_dir(cfg: RunConfig, run_dir: str | Path) -> Path:
     """Bind ``run_dir`` to ``cfg``: write config.yaml on first use, refuse a different config later."""
     run_dir = Path(run_dir)
@@ -110,7 +120,8 @@ def prepare_run_dir(cfg: RunConfig, run_dir: str | Path) -> Path:
     current = {**cfg.to_dict(), "config_hash": cfg.config_hash()}
     if config_file.exists():
         stored = yaml.safe_load(config_file.read_text()) or {}
-        stored.pop("config_hash", None)
+        for key in RECORD_KEYS:
+            stored.pop(key, None)
         differing = diff_configs(resolve_stored(stored), cfg.to_dict())
         if differing:
             raise ConfigMismatchError(
@@ -122,6 +133,21 @@ def prepare_run_dir(cfg: RunConfig, run_dir: str | Path) -> Path:
     for stale in (run_dir / "checkpoints").glob(".*.tmp.*") if (run_dir / "checkpoints").is_dir() else []:
         stale.unlink(missing_ok=True)  # left by a kill during a checkpoint write
     return run_dir
+
+
+def record_device(run_dir: str | Path, info: dict[str, Any], step: int) -> None:
+    """Note in config.yaml's ``devices_used`` the device this session trains on from ``step``.
+
+    ``train.device`` says what was asked for and is part of the config; this says what ran, and a
+    run resumed elsewhere (another node, another torch) gets a new entry rather than a silent edit.
+    """
+    config_file = Path(run_dir) / "config.yaml"
+    stored = yaml.safe_load(config_file.read_text()) or {}
+    used = list(stored.get("devices_used") or [])
+    if used and {k: v for k, v in used[-1].items() if k != "from_step"} == info:
+        return
+    stored["devices_used"] = [*used, {"from_step": int(step), **info}]
+    atomic_write_text(config_file, yaml.safe_dump(stored, sort_keys=False))
 
 
 def is_done(run_dir: str | Path) -> bool:
@@ -192,6 +218,12 @@ def _mean(values: Any) -> float:
     return float(np.mean(values)) if values else math.nan
 
 
+def _say(line: str) -> None:
+    """A line on stderr that does not tear a progress bar (tqdm clears and redraws around it)."""
+    tqdm.write(line, file=sys.stderr)
+    sys.stderr.flush()
+
+
 def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
               stop: Callable[[], bool] | None = None,
               logging: LoggingConfig | None = None) -> dict[str, Any]:
@@ -203,21 +235,25 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
     ``logging`` (the spec's ``logging:`` block) picks the curve sinks besides train_log.csv
     (:mod:`m3l.tracking`: TensorBoard by default, W&B on request); it never changes training.
     """
+    device = resolve_device(cfg.train.device, "train.device")  # before anything is created
     run_dir = prepare_run_dir(cfg, run_dir)
     if is_done(run_dir):
         return json.loads((run_dir / "done.json").read_text())
     if cfg.train.torch_threads:
         th.set_num_threads(cfg.train.torch_threads)
+    device_info = describe_device(device, cfg.train.device, precision(cfg))
+    _say(startup_line(f"{cfg.run_id}: training", device_info, "train.device"))
 
     env = make_training_env(cfg)
     logger = None
     try:
-        model = build_model(cfg, env)
+        model = build_model(cfg, env, device)
         iteration, resumed_from = 0, None
         found = latest_valid_checkpoint(run_dir, cfg.config_hash())
         if found is not None:
             resumed_from, payload = found
             iteration = _restore(model, env, payload)
+        record_device(run_dir, device_info, model.num_timesteps)
         logger = make_logger(cfg, run_dir, logging, model.num_timesteps if found else None)
         model.set_logger(logger)
         # Env i resets with base + i; the base is derived rather than the bare seed so that run

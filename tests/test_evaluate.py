@@ -146,3 +146,23 @@ def test_changed_config_archives_the_old_run_when_asked(tmp_path, tiny_model, ca
     method_dir = root / "evaltest" / "fake" / "m3l"
     assert len(list(method_dir.glob("seed0.stale-*"))) == 1
     assert yaml.safe_load((method_dir / "seed0" / "config.yaml").read_text())["train"]["n_epochs"] == 2
+
+
+def test_evaluation_announces_records_and_checks_its_device(trained, tmp_path, monkeypatch, capsys):
+    import torch
+
+    _, _, cfg, run_dir, root = trained
+    ev.evaluate_run(cfg, run_dir, ev.EvalConfig(checkpoints=1, episodes=1, conditions=["test"]))
+    assert "fake/m3l/seed0: evaluating on cpu [eval.device: cpu]; torch " in capsys.readouterr().err
+    prov = json.loads((run_dir / "eval.json").read_text())
+    assert prov["device"]["device"] == "cpu" and prov["device"]["precision"] == "fp32"
+    assert prov["device"]["torch"] == str(torch.__version__) and prov["device"]["threads"] == 1
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    on_gpu = write_spec(tmp_path, cfg.model.model_dump(), eval={"checkpoints": 1, "episodes": 1, "device": "cuda"})
+    before = (run_dir / "eval.json").read_text()
+    for command in (lambda: run_main([str(on_gpu), "--stage", "eval", "--results-root", str(root)]),
+                    lambda: ev.main([str(on_gpu), "--results-root", str(root)])):
+        assert command() == 2
+        assert "eval.device is 'cuda'" in capsys.readouterr().err
+    assert (run_dir / "eval.json").read_text() == before  # nothing was evaluated on the CPU instead

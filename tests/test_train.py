@@ -213,3 +213,54 @@ def test_a_new_config_field_with_its_default_does_not_orphan_a_run(tmp_path):
     with pytest.raises(ConfigMismatchError, match="train.total_steps"):
         train_run(longer, run_dir, progress=False)  # a real difference is still refused
     train_run(cfg, run_dir, progress=False)  # the same run, resumed: accepted
+
+
+def test_a_device_that_is_not_here_is_refused_before_anything_is_made(tmp_path, monkeypatch):
+    """train.device: cuda without CUDA used to train on the CPU and record ``device: cuda``."""
+    spec = write_spec(tmp_path / "spec.yaml", train={"device": "cuda"}, env={"vec_env": "dummy"})
+    root = tmp_path / "results"
+    cmd = [sys.executable, str(HERE / "run_with_fakes.py"), str(spec), "--results-root", str(root), "--no-progress"]
+    out = subprocess.run(cmd, env={**ENV, "CUDA_VISIBLE_DEVICES": ""}, capture_output=True, text=True,
+                         timeout=120, check=False)
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert "train.device is 'cuda'" in out.stderr and "train.device: cpu (or auto)" in out.stderr
+    assert "Traceback" not in out.stderr
+    assert not root.exists()
+
+    from m3l.device import DeviceError
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    cfg = parse_spec(yaml.safe_load(spec.read_text())).runs()[0]
+    with pytest.raises(DeviceError, match="train.device"):
+        train_run(cfg, cfg.run_dir(root), progress=False)
+    assert not root.exists()
+
+
+def test_the_device_used_is_announced_and_recorded_outside_the_config(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    spec = write_spec(tmp_path / "s.yaml", env={"vec_env": "dummy"}, train={"total_steps": 128, "checkpoint_every": 64})
+    cfg = parse_spec(yaml.safe_load(spec.read_text())).runs()[0]
+    run_dir = cfg.run_dir(tmp_path)
+    train_run(cfg, run_dir, progress=False)
+    err = capsys.readouterr().err
+    assert (f"fake/m3l/seed0: training on cpu [train.device: auto, no CUDA device visible]; "
+            f"torch {torch.__version__} (") in err
+    assert "1 CPU thread, precision fp32" in err
+    config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    assert config["train"]["device"] == "auto" and config["config_hash"] == cfg.config_hash()
+    (used,) = config["devices_used"]
+    assert used == {"from_step": 0, "device": "cpu", "name": None, "requested": "auto", "torch": torch.__version__,
+                    "cuda_build": torch.version.cuda, "threads": 1, "precision": "fp32"}
+
+    # resumed on the same device: nothing new; resumed on another one: a second entry, same run
+    os.remove(list_checkpoints(run_dir)[-1])
+    os.remove(run_dir / "done.json")
+    train_run(cfg, run_dir, progress=False)
+    assert len(yaml.safe_load((run_dir / "config.yaml").read_text())["devices_used"]) == 1
+    config["devices_used"][0]["name"] = "elsewhere"
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+    os.remove(list_checkpoints(run_dir)[-1])
+    os.remove(run_dir / "done.json")
+    assert train_run(cfg, run_dir, progress=False)["resumed_from"].endswith("step_64.pt")
+    devices = yaml.safe_load((run_dir / "config.yaml").read_text())["devices_used"]
+    assert [d["from_step"] for d in devices] == [0, 64] and devices[1]["name"] is None
