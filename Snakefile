@@ -2,7 +2,7 @@
 #
 #   snakemake all --cores 2 --config spec=experiments/smoke.yaml     # every figure (the default spec)
 #   snakemake all --cores 2 --config spec=experiments/paper.yaml     # the paper (needs GPUs / a cluster)
-#   snakemake figures/generalization.pdf --cores 2                   # one figure and what it needs
+#   snakemake figures/smoke/generalization.pdf --cores 2             # one figure and what it needs
 #   snakemake videos --cores 2 --config spec=experiments/smoke.yaml  # MP4s of evaluated policies
 #
 # Targets go before --config: it takes every following word as a key=value pair, so Snakemake 9
@@ -13,7 +13,9 @@
 #                 (experiments/framestack.yaml for the paper, smoke_framestack.yaml for the smoke)
 #                 is pulled in too: frame_stack.pdf and claim (e) are drawn from its runs.
 #   results_root  where run directories live (default results/ -> results/<experiment>/...)
-#   figures_dir   where the PDFs go (default: the spec's report.figures_dir, i.e. figures/)
+#   figures_dir   the parent of the PDFs' folder (default: the spec's report.figures_dir, i.e.
+#                 figures/): each experiment's figures go to <figures_dir>/<experiment>/, so that
+#                 one experiment's figure never stands in for another's target
 #   launcher      how to start a Python module (default "<this interpreter> -m"; tests add fake
 #                 tasks with "python tests/with_fakes.py")
 #   preload       a Python file executed before the spec is read (tests: registers fake tasks)
@@ -58,7 +60,8 @@ ROOT = str(config.get("results_root", "results")).rstrip("/")
 LAUNCH = config.get("launcher", f"{sys.executable} -m")
 VIDEO_EPISODES = int(config.get("video_episodes", 1))
 SPEC = load_spec(SPEC_PATH)
-FIG = str(config.get("figures_dir") or rp.report_config(SPEC).figures_dir).rstrip("/")
+FIG_PARENT = str(config.get("figures_dir") or rp.report_config(SPEC).figures_dir).rstrip("/")
+FIG = str(rp.figures_dir(SPEC, FIG_PARENT))  # <parent>/<experiment>, as m3l.report writes it
 MAIN = SPEC.experiment
 
 FS_PATH = rp.frame_stack_spec_path(SPEC, SPEC_PATH)
@@ -191,7 +194,7 @@ rule figure:
         report_hash=rp.report_config(SPEC).config_hash(),
         launch=LAUNCH,
         root=ROOT,
-        fig=FIG,
+        fig=FIG_PARENT,
     shell:
         "{params.launch} m3l.report {params.spec} --stage figures --figure {wildcards.name} "
         "--results-root {params.root} --figures-dir {params.fig}"

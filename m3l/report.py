@@ -13,9 +13,12 @@ Stages (default ``all``, in this order):
   ``m3l.run --dry-run`` says).
 * ``claims``: ``results/<experiment>/claims.md``, the paper's section 6 claims checked with the
   rule of :mod:`m3l.claims`; the frame-stack claim reads the frame-stack experiment's tables.
-* ``figures``: PDFs under the figures directory (``report.figures_dir`` of the spec, default
-  ``figures/``): ``generalization``, ``baselines``, ``frame_stack``, ``mae_reconstruction`` and the
-  env figures of :mod:`m3l.figures.envs`. ``--figure NAME`` builds one (the Snakefile does this).
+* ``figures``: PDFs under ``<figures dir>/<experiment>/`` (the figures dir is ``--figures-dir``,
+  else the spec's ``report.figures_dir``, default ``figures``): ``learning_curves``,
+  ``generalization``, ``baselines``, ``frame_stack``, ``mae_reconstruction`` and those env figures
+  of :mod:`m3l.figures.envs` that show one of the spec's tasks. One folder per experiment, so that
+  no experiment's figure can overwrite another's or stand in for it as a Snakemake target.
+  ``--figure NAME`` builds one (the Snakefile does this).
 
 The spec's ``report:`` block (:class:`ReportConfig`) names the frame-stack experiment's spec
 (``frame_stack_spec``, relative to the spec file) whose results feed ``frame_stack.pdf`` and
@@ -163,11 +166,16 @@ def claims(spec: Spec, spec_path: str | Path, results_root: str | Path = "result
 # --- figures ----------------------------------------------------------------------------------------
 
 def figures_dir(spec: Spec, override: str | Path | None = None) -> Path:
-    return Path(override) if override is not None else Path(report_config(spec).figures_dir)
+    """``<override or report.figures_dir>/<experiment>``: the figures dir is a parent shared by
+    experiments, and each writes only into its own folder."""
+    parent = Path(override) if override is not None else Path(report_config(spec).figures_dir)
+    return parent / spec.experiment
 
 
 def figure_names(spec: Spec) -> list[str]:
-    return [*RESULT_FIGURES, *report_config(spec).env_figures]
+    from m3l.figures.envs import env_figures_for  # noqa: PLC0415
+
+    return [*RESULT_FIGURES, *env_figures_for(spec.tasks, report_config(spec).env_figures)]
 
 
 def make_figure(name: str, spec: Spec, spec_path: str | Path, results_root: str | Path = "results",
@@ -201,7 +209,7 @@ def make_figure(name: str, spec: Spec, spec_path: str | Path, results_root: str 
     elif name in ENV_FIGURE_NAMES:
         from m3l.figures.envs import make_env_figure  # noqa: PLC0415
 
-        return make_env_figure(name, out, rc.env_pad_resolution)
+        return make_env_figure(name, out, rc.env_pad_resolution, tasks=spec.tasks)
     else:
         raise ReportError(f"unknown figure {name!r}; choose from {figure_names(spec)}")
     return rf.save_pdf(fig, out / f"{name}.pdf")
@@ -251,7 +259,8 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("spec", type=Path)
     parser.add_argument("--results-root", type=Path, default=Path("results"))
-    parser.add_argument("--figures-dir", type=Path, default=None, help="default: the spec's report.figures_dir")
+    parser.add_argument("--figures-dir", type=Path, default=None, help="parent of the experiment's figure folder "
+                        "(figures land in DIR/<experiment>/); default: the spec's report.figures_dir")
     parser.add_argument("--stage", choices=("all", "aggregate", "claims", "figures"), default="all")
     parser.add_argument("--figure", action="append", metavar="NAME", help="only these figures (repeatable)")
     args = parser.parse_args(argv)

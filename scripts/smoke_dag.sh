@@ -7,8 +7,8 @@
 #   bash scripts/smoke_dag.sh [OUT_DIR]
 #
 # OUT_DIR (default: the repository root) is Snakemake's working directory: results land in
-# OUT_DIR/results/smoke*/ and figures in OUT_DIR/figures/. Extra Snakemake arguments can be given
-# in SNAKEMAKE_ARGS (e.g. "--forceall"). Prints the DAG's wall time.
+# OUT_DIR/results/smoke*/ and figures in OUT_DIR/figures/<experiment>/ (figures/smoke/). Extra
+# Snakemake arguments can be given in SNAKEMAKE_ARGS (e.g. "--forceall"). Prints the DAG's wall time.
 set -euo pipefail
 REPO="$(cd "$(dirname "$0")/.." && pwd)"
 OUT="$(mkdir -p "${1:-$REPO}" && cd "${1:-$REPO}" && pwd)"
@@ -38,7 +38,7 @@ spec_path, out = Path(sys.argv[1]), Path(sys.argv[2])
 spec = load_spec(spec_path)
 problems = []
 for name in rp.figure_names(spec):
-    pdf = out / "figures" / f"{name}.pdf"
+    pdf = rp.figures_dir(spec, out / "figures") / f"{name}.pdf"  # figures/<experiment>/
     data = pdf.read_bytes() if pdf.is_file() else b""
     if not (data.startswith(b"%PDF-") and b"%%EOF" in data[-1024:]):
         problems.append(f"{pdf}: missing or not a valid PDF")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pandas as pd
 import pytest
 import yaml
@@ -79,7 +80,8 @@ def test_report_writes_summary_robust_claims_and_figures(tree):
     claims = (root / "rep" / "claims.md").read_text()
     assert claims.startswith("# Claims") and "| a |" in claims and "| e |" in claims
     for name in rp.RESULT_FIGURES:
-        assert is_pdf(figs / f"{name}.pdf"), name
+        assert is_pdf(figs / "rep" / f"{name}.pdf"), name  # <figures dir>/<experiment>/
+    assert not list(figs.glob("*.pdf"))
 
 
 def test_report_names_runs_without_evaluation(tree, capsys):
@@ -102,3 +104,41 @@ def test_figures_are_functions_of_the_tables(tree, tmp_path):
     summary = pd.read_csv(root / "rep" / "summary.csv")
     out = save_pdf(plot_generalization(summary, condition="train"), tmp_path / "restyled.pdf")
     assert is_pdf(out)
+
+
+def test_each_experiment_draws_into_its_own_folder(tree):
+    """The frame-stack experiment's figures can neither overwrite the main one's nor stand in for
+    them: each lands under <figures dir>/<experiment>/, also by the spec's report.figures_dir."""
+    tmp, root = tree
+    figs = tmp / "own"
+    assert rp.main([str(tmp / "main.yaml"), "--results-root", str(root), "--figures-dir", str(figs),
+                    "--stage", "figures", "--figure", "baselines"]) == 0
+    main_pdf = (figs / "rep" / "baselines.pdf").read_bytes()
+    assert rp.main([str(tmp / "fs.yaml"), "--results-root", str(root), "--figures-dir", str(figs),
+                    "--stage", "figures", "--figure", "baselines"]) == 0
+    assert (figs / "rep" / "baselines.pdf").read_bytes() == main_pdf
+    assert is_pdf(figs / "rep_fs" / "baselines.pdf")
+    spec = yaml.safe_load((tmp / "main.yaml").read_text())
+    spec["report"]["figures_dir"] = str(tmp / "by_spec")
+    (tmp / "by_spec.yaml").write_text(yaml.safe_dump(spec))
+    assert rp.figures_dir(load_spec(tmp / "by_spec.yaml")) == tmp / "by_spec" / "rep"
+
+
+def test_env_figures_show_only_the_specs_tasks(tmp_path, monkeypatch):
+    from m3l.figures import envs  # noqa: PLC0415
+
+    spec_file = tmp_path / "ins.yaml"
+    spec_file.write_text(yaml.safe_dump(dict(experiment="ins", tasks=["insertion"], methods=["m3l"], seeds=[0])))
+    spec = load_spec(spec_file)
+    names = rp.figure_names(spec)
+    assert "inhand_tactile" not in names  # the hand's figure
+    assert {"envs", "observations", "objects", "generalization_examples"} <= set(names)
+    drawn = []
+
+    def pair(task, size, pad_resolution):
+        drawn.append(task)
+        return np.zeros((4, 4, 3)), np.zeros((4, 4, 3)), "done"
+
+    monkeypatch.setattr(envs, "task_pair", pair)
+    out = rp.make_figure("envs", spec, spec_file, tmp_path / "results", tmp_path / "figs")
+    assert drawn == ["insertion"] and out == tmp_path / "figs" / "ins" / "envs.pdf" and is_pdf(out)

@@ -167,7 +167,7 @@ def repo_dag(work: Path) -> list[str] | None:
                        "mae": {"samples": 2}}}
     (work / "main.yaml").write_text(yaml.safe_dump(main, sort_keys=False))
     fakes = ROOT / "tests" / "with_fakes.py"
-    cmd = [sys.executable, "-m", "snakemake", "figures/generalization.pdf", "-s", str(ROOT / "Snakefile"),
+    cmd = [sys.executable, "-m", "snakemake", "figures/dag/generalization.pdf", "-s", str(ROOT / "Snakefile"),
            "--directory", str(work), "--config", f"spec={work / 'main.yaml'}", "results_root=results",
            "figures_dir=figures", f"launcher={sys.executable} {fakes}", f"preload={fakes}"]
     if not ((ROOT / "Snakefile").exists() and fakes.exists()):
@@ -182,16 +182,17 @@ def test_snakemake_profile_runs_a_dag_to_a_figure(cluster, tmp_path):
     work.mkdir()
     cmd = repo_dag(work)
     if cmd is not None:  # the reproduction's own DAG: train -> evaluate -> aggregate -> figure
-        pdf, runs = work / "figures" / "generalization.pdf", ["dag/fake/m3l/seed0", "dag/fake/end_to_end/seed0"]
+        pdf, runs = work / "figures" / "dag" / "generalization.pdf", ["dag/fake/m3l/seed0", "dag/fake/end_to_end/seed0"]
         expected = ["aggregate", "evaluate", "evaluate", "figure", "train", "train"]
     else:
         warnings.warn("the repository Snakefile cannot plan the tiny spec yet: the SLURM profile is "
                       "checked on tests/slurm/Snakefile instead", stacklevel=1)
         # The training rule runs `m3l.run --run ID` inside its job (launcher local): no slurm block.
         spec = write_spec(work / "spec.yaml", "dag_smoke", [0, 1], SMOKE_TRAIN, slurm=None)
-        cmd = [sys.executable, "-m", "snakemake", "figures/curves.pdf", "-s", str(SCRIPTS / "Snakefile"),
+        cmd = [sys.executable, "-m", "snakemake", "figures/dag_smoke/curves.pdf", "-s", str(SCRIPTS / "Snakefile"),
                "--directory", str(work), "--config", f"spec={spec}", "experiment=dag_smoke"]
-        pdf, runs = work / "figures" / "curves.pdf", ["dag_smoke/insertion/m3l/seed0", "dag_smoke/insertion/m3l/seed1"]
+        pdf, runs = work / "figures" / "dag_smoke" / "curves.pdf", ["dag_smoke/insertion/m3l/seed0",
+                                                                     "dag_smoke/insertion/m3l/seed1"]
         expected = ["aggregate", "figure", "train", "train"]
     t0 = time.time()
     out = cluster.run([*cmd, "--profile", str(ROOT / "profiles" / "slurm"), *TEST_CLUSTER_ARGS], timeout=480)

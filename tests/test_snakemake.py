@@ -50,7 +50,7 @@ def dag(tmp_path_factory):
                            checkpoint_every=32, torch_threads=1),
                 model=dict(TINY_MODEL), env=dict(vec_env="dummy", max_episode_steps=10),
                 eval=dict(checkpoints=2, episodes=2),
-                report=dict(frame_stack_spec="fs.yaml", env_figures=["inhand_tactile"], bootstrap_reps=20,
+                report=dict(frame_stack_spec="fs.yaml", env_figures=["envs", "inhand_tactile"], bootstrap_reps=20,
                             curve_bins=5, mae=dict(samples=2)))
     (tmp / "main.yaml").write_text(yaml.safe_dump(main))
     (tmp / "fs.yaml").write_text(yaml.safe_dump(dict(
@@ -65,9 +65,11 @@ def dag(tmp_path_factory):
 
 def test_dag_builds_every_figure_and_table(dag):
     tmp, work, _ = dag
-    for name in ("generalization", "baselines", "frame_stack", "mae_reconstruction", "inhand_tactile"):
-        data = (work / "figs" / f"{name}.pdf").read_bytes()
+    for name in ("generalization", "baselines", "frame_stack", "mae_reconstruction", "envs"):
+        data = (work / "figs" / "dag" / f"{name}.pdf").read_bytes()  # <figures_dir>/<experiment>/
         assert data.startswith(b"%PDF-") and b"%%EOF" in data[-64:], name
+    assert not (work / "figs" / "dag" / "inhand_tactile.pdf").exists()  # the hand is not a task here
+    assert not list((work / "figs").glob("*.pdf"))
     summary = pd.read_csv(work / "results" / "dag" / "summary.csv")
     assert set(zip(summary["task"], summary["method"], summary["condition"])) == {
         ("fake", m, c) for m in ("m3l", "end_to_end") for c in ("test", "train")}
@@ -90,8 +92,18 @@ def test_nothing_to_do_then_only_affected_jobs_rerun(dag):
     # 2 main runs; the frame-stack spec includes main.yaml, so its 2 runs' eval block changed too
     assert jobs["evaluate"] == 4 and jobs["aggregate"] == 2
     # One figure target builds that figure and only what it needs.
-    jobs = planned(snakemake(work, tmp / "main.yaml", "figs/generalization.pdf", dry=True))
+    jobs = planned(snakemake(work, tmp / "main.yaml", "figs/dag/generalization.pdf", dry=True))
     assert set(jobs) == {"evaluate", "aggregate", "figure"} and jobs["evaluate"] == 2
+
+
+def test_another_experiments_figure_never_stands_in(dag):
+    """An experiment with the same report block but no results of its own has no figures yet:
+    its target plans its whole DAG instead of finding the other experiment's PDF."""
+    tmp, work, _ = dag
+    (tmp / "other.yaml").write_text(yaml.safe_dump(dict(include="main.yaml", experiment="dag_other")))
+    jobs = planned(snakemake(work, tmp / "other.yaml", "figs/dag_other/generalization.pdf", dry=True))
+    assert jobs.get("train") == 2 and jobs.get("figure") == 1, jobs
+    assert (work / "figs" / "dag" / "generalization.pdf").is_file()
 
 
 def test_interrupted_training_resumes_from_its_checkpoints(dag):

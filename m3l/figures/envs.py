@@ -12,7 +12,9 @@ built is left out, and the figure says which and why, so that a partial checkout
 The other env figures (``observations``, ``objects``, ``generalization_examples`` from
 ``m3l.figures.insertion``; ``inhand_tactile`` from ``m3l.figures.hand``) are wrapped here under
 one ``(out_dir, pad_resolution) -> Path`` signature so that the report and the Snakefile can call
-every env figure the same way.
+every env figure the same way. :data:`ENV_FIGURE_TASKS` says which tasks each one shows, so
+that a report draws only the scenes of its spec's tasks (an insertion-only spec otherwise spent
+a minute building door and hand scenes nobody asked for).
 """
 
 from __future__ import annotations
@@ -124,10 +126,10 @@ def envs_figure(tasks: Sequence[str] = TASK_ORDER, size: int = 480, pad_resoluti
 
 # --- the env figure set under one signature -----------------------------------------------------------
 
-def envs(out: Path, pad_resolution: int, size: int = 480) -> Path:
+def envs(out: Path, pad_resolution: int, size: int = 480, tasks: Sequence[str] = TASK_ORDER) -> Path:
     from m3l.figures.results import save_pdf  # noqa: PLC0415
 
-    return save_pdf(envs_figure(TASK_ORDER, size, pad_resolution), Path(out) / "envs.pdf")
+    return save_pdf(envs_figure(tasks, size, pad_resolution), Path(out) / "envs.pdf")
 
 
 def _insertion_figure(name: str) -> Callable[[Path, int], Path]:
@@ -154,9 +156,32 @@ ENV_FIGURES: dict[str, Callable[[Path, int], Path]] = {
 }
 
 
-def make_env_figure(name: str, out: str | Path, pad_resolution: int = 32) -> Path:
+# The tasks each env figure shows; None: one (initial, completed) pair per task it is given.
+ENV_FIGURE_TASKS: dict[str, tuple[str, ...] | None] = {
+    "observations": ("insertion",),
+    "envs": None,
+    "generalization_examples": ("insertion",),
+    "objects": ("insertion",),
+    "inhand_tactile": ("hand",),
+}
+
+
+def _in_task_order(tasks: Sequence[str]) -> list[str]:
+    return [t for t in TASK_ORDER if t in tasks] + [t for t in tasks if t not in TASK_ORDER]
+
+
+def env_figures_for(tasks: Sequence[str], names: Sequence[str] = tuple(ENV_FIGURES)) -> list[str]:
+    """The ``names`` that show at least one of ``tasks``."""
+    return [n for n in names if ENV_FIGURE_TASKS.get(n) is None or set(ENV_FIGURE_TASKS[n]) & set(tasks)]
+
+
+def make_env_figure(name: str, out: str | Path, pad_resolution: int = 32,
+                    tasks: Sequence[str] | None = None) -> Path:
+    """``tasks`` (default: all of :data:`TASK_ORDER`) picks the panels of ``envs``."""
     if name not in ENV_FIGURES:
         raise ValueError(f"unknown env figure {name!r}; choose from {sorted(ENV_FIGURES)}")
+    if name == "envs":
+        return envs(Path(out), pad_resolution, tasks=_in_task_order(tasks) if tasks is not None else TASK_ORDER)
     return ENV_FIGURES[name](Path(out), pad_resolution)
 
 
