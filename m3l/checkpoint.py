@@ -12,15 +12,23 @@ statistics, gymnasium spaces) are written as tagged dicts of tensors and rebuilt
 :func:`save_checkpoint` refuses anything else, so every file it writes is one it can read.
 Files of the older ``m3l-checkpoint-v1`` format pickled those objects; ``python -m
 m3l.checkpoint --upgrade-trusted PATH...`` rewrites ones you trust.
+
+A file that a safe load refuses is told apart from one that is no checkpoint at all: only a
+well-formed torch archive whose pickle parses can be a legacy file, and only such a file is sent
+to ``--upgrade-trusted``; anything else (text, a truncated copy, an empty file) is reported as
+"corrupt or not a checkpoint". ``python -m m3l.checkpoint`` exits 4 when a file cannot be
+upgraded (the code ``m3l.run`` and ``m3l.evaluate`` use for a run that cannot be evaluated).
 """
 
 from __future__ import annotations
 
 import argparse
 import pickle
+import pickletools
 import re
 import sys
 import warnings
+import zipfile
 from collections import OrderedDict
 from pathlib import Path
 from typing import Any
@@ -40,6 +48,7 @@ LEGACY_FORMAT = "m3l-checkpoint-v1"  # pickled numpy arrays and spaces: loadable
 REQUIRED = ("format", "config", "config_hash", "num_timesteps", "policy", "optimizers", "vecnormalize",
             "rng", "spaces", "complete")
 STEP_RE = re.compile(r"^step_(\d+)\.pt$")
+EXIT_UNUSABLE = 4  # a checkpoint that cannot be read or upgraded; m3l.run and m3l.evaluate use it too
 
 
 class CheckpointError(RuntimeError):
@@ -125,6 +134,39 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     return path
 
 
+def _archive_globals(path: Path) -> list[str]:
+    """The classes and callables named by the pickle of a torch archive, read without unpickling.
+
+    Raises CheckpointError when ``path`` is not a whole torch archive with a parseable pickle:
+    such a file is damaged or something else, and no loader, trusted or not, can read it.
+    """
+    def corrupt(why: str) -> CheckpointError:
+        return CheckpointError(f"{path}: unreadable: corrupt or not a checkpoint ({why})")
+
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such file")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            pickles = [n for n in archive.namelist() if n.rsplit("/", 1)[-1] == "data.pkl"]
+            if len(pickles) != 1:
+                raise corrupt("a zip archive, but not one written by torch.save")
+            data = archive.read(pickles[0])
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError) as err:
+        raise corrupt(f"not a whole zip archive as torch.save writes: {err}") from err
+    names, strings = [], []
+    try:
+        for opcode, arg, _ in pickletools.genops(data):
+            if opcode.name == "GLOBAL":
+                names.append(arg.replace(" ", "."))
+            elif opcode.name == "STACK_GLOBAL" and len(strings) >= 2:
+                names.append(f"{strings[-2]}.{strings[-1]}")
+            elif isinstance(arg, str):
+                strings.append(arg)
+    except Exception as err:  # genops raises ValueError and others on damaged data
+        raise corrupt(f"its pickle is damaged: {err}") from err
+    return names
+
+
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Load and validate; raises CheckpointError on anything a resume could not use."""
     path = Path(path)
@@ -132,11 +174,15 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         # weights_only: a pickle that names any other callable or class is refused, never run
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:  # truncated zip, bad or unsafe pickle, missing file
-        hint = ""
-        if isinstance(err, pickle.UnpicklingError):
-            hint = (f"; it names objects a safe load refuses. A {LEGACY_FORMAT} file of your own can be "
-                    "rewritten with: python -m m3l.checkpoint --upgrade-trusted PATH")
-        raise CheckpointError(f"{path}: unreadable ({type(err).__name__}: {err}){hint}") from err
+        names = _archive_globals(path)  # raises "corrupt or not a checkpoint" for non-archives
+        if not isinstance(err, pickle.UnpicklingError):
+            raise CheckpointError(f"{path}: unreadable: corrupt or not a checkpoint "
+                                  f"({type(err).__name__}: {err})") from err
+        foreign = sorted({n for n in names if n.split(".")[0] not in ("torch", "collections", "_codecs")})
+        named = f" ({', '.join(foreign[:6])}{', ...' if len(foreign) > 6 else ''})" if foreign else ""
+        raise CheckpointError(
+            f"{path}: unreadable: it names objects a safe load refuses{named}. A {LEGACY_FORMAT} file "
+            "of your own can be rewritten with: python -m m3l.checkpoint --upgrade-trusted PATH") from err
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not an {FORMAT} file")
     payload = _decode(payload)
@@ -194,9 +240,15 @@ def load_policy(path: str | Path, device: str | torch.device = "cpu") -> tuple[M
     frame-stacked observations from :func:`m3l.envfactory.make_env`; ``policy.mae`` holds the MAE.
     """
     payload = load_checkpoint(path, map_location=device)
-    cfg = RunConfig.model_validate(payload["config"])
+    try:
+        cfg = RunConfig.model_validate(payload["config"])
+    except ValueError as err:
+        raise CheckpointError(f"{path}: its config is not one this version accepts: {err}") from err
     policy = build_policy(cfg, payload["spaces"]["observation"], payload["spaces"]["action"]).to(device)
-    policy.load_state_dict(payload["policy"])
+    try:
+        policy.load_state_dict(payload["policy"])
+    except RuntimeError as err:
+        raise CheckpointError(f"{path}: its weights do not fit the network its config builds: {err}") from err
     policy.set_training_mode(False)
     return policy, cfg
 
@@ -205,7 +257,11 @@ def upgrade_trusted(path: str | Path) -> Path:
     """Rewrite a :data:`LEGACY_FORMAT` checkpoint as a safe one. This unpickles the file, which can
     run code: call it only on files you wrote yourself."""
     path = Path(path)
-    payload = torch.load(path, map_location="cpu", weights_only=False)
+    _archive_globals(path)  # a damaged file or another kind of file is no legacy checkpoint
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # any failure of a full unpickle means: not readable
+        raise CheckpointError(f"{path}: unreadable even as a trusted pickle ({type(err).__name__}: {err})") from err
     if not isinstance(payload, dict) or payload.get("format") != LEGACY_FORMAT:
         raise CheckpointError(f"{path}: not an {LEGACY_FORMAT} file")
     save_checkpoint(path, {k: v for k, v in payload.items() if k not in ("format", "complete")})
@@ -219,10 +275,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--upgrade-trusted", nargs="+", type=Path, required=True, metavar="PATH",
                         help=f"{LEGACY_FORMAT} files or run directories to rewrite (unpickles them)")
     args = parser.parse_args(argv)
+    failed = 0
     for target in args.upgrade_trusted:
         for path in list_checkpoints(target) if target.is_dir() else [target]:
-            print(upgrade_trusted(path))
-    return 0
+            try:
+                print(upgrade_trusted(path))
+            except CheckpointError as err:
+                print(f"error: {err}", file=sys.stderr)
+                failed += 1
+    return EXIT_UNUSABLE if failed else 0
 
 
 if __name__ == "__main__":

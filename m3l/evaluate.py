@@ -25,6 +25,11 @@ Outputs, written atomically into the run directory:
 ``--video N`` records instead of evaluating: the first N episodes of every evaluated checkpoint
 and condition as MP4 (:mod:`m3l.video`: camera view beside the tactile maps, return and success in
 the caption) into ``videos/step_<N>/<condition>_ep<k>.mp4``, and ``videos/index.csv`` last.
+
+Exit status, as from ``python -m m3l.run SPEC --stage eval``: 0 done; 2 the spec or the command
+is wrong (no such spec, unknown ``--run``, an ``eval.device`` this machine lacks); 4 a run cannot
+be evaluated (not trained, unfinished, or a checkpoint that is corrupt, of the legacy format or
+from another config: the message says which).
 """
 
 from __future__ import annotations
@@ -48,7 +53,7 @@ import numpy as np
 import m3l
 from m3l import video
 from m3l.atomic import atomic_write_json, atomic_write_text
-from m3l.checkpoint import CheckpointError, list_checkpoints, load_policy
+from m3l.checkpoint import EXIT_UNUSABLE, CheckpointError, list_checkpoints, load_policy
 from m3l.config import CONDITIONS, EvalConfig, RunConfig, Spec, SpecError, config_hash
 from m3l.device import DeviceError, describe_device, resolve_device, startup_line
 from m3l.envfactory import get_task, make_env
@@ -62,7 +67,7 @@ PACKAGES = ("m3l", "torch", "numpy", "mujoco", "gymnasium", "stable-baselines3",
             "gymnasium-robotics", "pandas", "pydantic")
 
 
-EXIT_EVAL = 4  # see the module docstring; m3l.run --stage eval exits with the same code
+EXIT_EVAL = EXIT_UNUSABLE  # one code for an unusable run or checkpoint, from every command
 
 
 class EvalError(RuntimeError):

@@ -7,6 +7,11 @@ refused before anything is trained.
 ``--stage eval`` evaluates the (selected) runs instead (:mod:`m3l.evaluate`: the last
 ``eval.checkpoints`` checkpoints x ``eval.episodes`` episodes per condition -> ``eval.csv`` and
 ``eval.json`` in each run directory); ``--stage all`` trains, then evaluates.
+
+Exit status, the same for the same error here and from ``python -m m3l.evaluate``: 0 done; 2 the
+spec or the command is wrong (no such spec, unknown ``--run``, a device this machine lacks); 3 a
+run directory belongs to another config; 4 a run cannot be used as it stands (another trainer
+holds it; it has no, unfinished or unreadable checkpoints: corrupt, legacy, another config).
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ from pathlib import Path
 
 from m3l.cost import add_cost_arguments, format_estimate, parse_overrides, run_state
 from m3l.device import DeviceError, resolve_device
-from m3l.evaluate import EvalError, evaluate_spec, spec_eval_config
+from m3l.evaluate import EXIT_EVAL, EvalError, evaluate_spec, spec_eval_config
 from m3l.launch import RunLockedError, add_launcher_arguments, launch, run_lock
 from m3l.spec import RunConfig, SpecError, load_spec, select
 from m3l.train import ConfigMismatchError, is_done, prepare_run_dir, train_run
@@ -107,7 +112,7 @@ def _evaluate(spec, runs: list[RunConfig], args: argparse.Namespace) -> int:
         return 2
     except EvalError as err:
         print(f"error: {err}", file=sys.stderr)
-        return 4
+        return EXIT_EVAL
     return 0
 
 

@@ -27,6 +27,7 @@ from m3l.checkpoint import (
     save_checkpoint,
     upgrade_trusted,
 )
+from m3l.checkpoint import main as checkpoint_main
 
 
 def _payload(**extra: object) -> dict:
@@ -114,3 +115,36 @@ def test_a_legacy_checkpoint_is_refused_until_upgraded(tmp_path: Path) -> None:
     loaded = load_checkpoint(path)
     assert set(REQUIRED) <= set(loaded) and loaded["num_timesteps"] == 64
     assert loaded["spaces"]["action"] == gym.spaces.Box(-1, 1, (3,), np.float32)
+
+
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")
+@pytest.mark.parametrize("content", [b"this is not a checkpoint\njust some text\n", b"", b"\x80\x04K\x01."])
+def test_what_is_no_checkpoint_is_called_corrupt_and_never_sent_to_upgrade(tmp_path: Path, capsys,
+                                                                           content: bytes) -> None:
+    """Text, an empty file or a bare pickle is no legacy checkpoint: --upgrade-trusted cannot help."""
+    path = checkpoint_path(tmp_path, 64)
+    path.parent.mkdir(parents=True)
+    path.write_bytes(content)
+    with pytest.raises(CheckpointError, match="corrupt or not a checkpoint") as err:
+        load_checkpoint(path)
+    assert "upgrade-trusted" not in str(err.value)
+    with pytest.raises(CheckpointError, match="corrupt or not a checkpoint"):
+        upgrade_trusted(path)
+    assert checkpoint_main(["--upgrade-trusted", str(path)]) == 4
+    out = capsys.readouterr().err
+    assert out.startswith("error: ") and "corrupt or not a checkpoint" in out and "Traceback" not in out
+    assert path.read_bytes() == content
+
+
+def test_a_truncated_checkpoint_is_corrupt_but_a_legacy_one_names_what_is_refused(tmp_path: Path) -> None:
+    path = save_checkpoint(checkpoint_path(tmp_path, 64), _payload())
+    path.write_bytes(path.read_bytes()[:2000])
+    with pytest.raises(CheckpointError, match="corrupt or not a checkpoint"):
+        load_checkpoint(path)
+    legacy = checkpoint_path(tmp_path, 128)
+    torch.save({**_payload(num_timesteps=128), "format": LEGACY_FORMAT, "complete": True}, legacy)
+    with pytest.raises(CheckpointError, match=r"safe load refuses \(.*numpy.*\)\..*--upgrade-trusted") as err:
+        load_checkpoint(legacy)
+    assert "corrupt" not in str(err.value)
+    assert checkpoint_main(["--upgrade-trusted", str(legacy)]) == 0
+    assert load_checkpoint(legacy)["num_timesteps"] == 128

@@ -166,3 +166,19 @@ def test_evaluation_announces_records_and_checks_its_device(trained, tmp_path, m
         assert command() == 2
         assert "eval.device is 'cuda'" in capsys.readouterr().err
     assert (run_dir / "eval.json").read_text() == before  # nothing was evaluated on the CPU instead
+
+
+def test_a_corrupt_checkpoint_gives_one_message_and_one_exit_code_from_both_commands(trained, tmp_path, capsys):
+    import shutil
+
+    spec_path, _, cfg, run_dir, root = trained
+    copy_root = tmp_path / "results"
+    copy = cfg.run_dir(copy_root)
+    shutil.copytree(run_dir, copy)
+    (copy / "checkpoints" / "step_64.pt").write_text("not a checkpoint, a text file\n")
+    for command in (lambda: run_main([str(spec_path), "--stage", "eval", "--results-root", str(copy_root)]),
+                    lambda: ev.main([str(spec_path), "--results-root", str(copy_root)])):
+        assert command() == ev.EXIT_EVAL == 4
+        err = capsys.readouterr().err
+        assert "run fake/m3l/seed0:" in err and "step_64.pt: unreadable: corrupt or not a checkpoint" in err
+        assert "upgrade-trusted" not in err and "Traceback" not in err
