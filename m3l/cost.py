@@ -39,7 +39,7 @@ from m3l.config import ModelConfig, RunConfig, SlurmConfig, resolve_stored
 from m3l.launch import cpus_for
 from m3l.methods import get_method
 from m3l.spec import diff_configs
-from m3l.train import is_done
+from m3l.train import RECORD_KEYS, is_done
 
 
 @dataclass(frozen=True)
@@ -112,7 +112,8 @@ def stored_config_differences(cfg: RunConfig, run_dir: str | Path) -> list[str]:
     if not config_file.is_file():
         return []
     stored = yaml.safe_load(config_file.read_text()) or {}
-    stored.pop("config_hash", None)
+    for key in RECORD_KEYS:  # what the trainer records about a run, not what defines it
+        stored.pop(key, None)
     return diff_configs(resolve_stored(stored), cfg.to_dict())
 
 

@@ -51,6 +51,8 @@ def test_dry_run_tells_done_partial_todo_and_stale(trained, tmp_path, capsys):
     run1 = root / "st" / "fake" / "m3l" / "seed1"
     (run1 / "done.json").unlink()  # killed after its first checkpoint
     (run1 / "checkpoints" / "step_64.pt").unlink()
+    # what the trainer records beside the config (the device used) binds nothing: still done
+    assert "devices_used" in yaml.safe_load((root / "st" / "fake" / "m3l" / "seed0" / "config.yaml").read_text())
     spec = write(tmp_path / "spec.yaml", seeds=[0, 1, 2])
     states, err = dry_run(spec, root, capsys)
     assert states == {"fake/m3l/seed0": "done", "fake/m3l/seed1": "partial (32/64 steps)",
