@@ -1,12 +1,18 @@
-"""Do a run's policy features see the state? The check behind issue 10's diagnosis.
+"""Do a run's policy features see the state? Run it before reading a return curve.
 
     python scripts/feature_probe.py results/cpu_insertion/insertion/m3l/seed0 [--episodes 3 --steps 100]
 
-For the first and the last checkpoint of a run it drives the run's env (the scripted oracle on
-insertion, so that the states cover descent and contact; random actions elsewhere) and prints,
-over the visited states: how much the pooled features vary relative to their magnitude, the
-spread of the critic's values, and the spread of the actor's mean action. A policy whose
-features vary by 1e-4 of their size is open-loop, whatever its return says.
+For the first and the last checkpoint of a run it drives the run's env (the scripted oracles on
+insertion and door, so that the states cover descent, contact, turning and pulling; random
+actions on the hand) and prints, over the visited states: how much the pooled features vary
+relative to their magnitude, the spread of the critic's values, the spread of the actor's mean
+action, and a linear probe: the held-out R^2 of a ridge regression from the standardised
+features to the task's state (insertion: peg minus hole position; door: hinge and handle angles;
+hand: rotation error), fitted on even episodes and scored on odd ones.
+
+The two tell different failures apart. Features that vary by 1e-4 of their size but probe well
+carry the state at a scale the MLP heads cannot use yet (the encoder must grow it); features that
+probe at R^2 ~ 0 do not carry it at all. Either way the policy is open-loop, whatever its return.
 """
 
 from __future__ import annotations
@@ -19,18 +25,51 @@ import torch
 
 from m3l.checkpoint import list_checkpoints, load_policy
 from m3l.envfactory import make_env
+from m3l.envs.door_oracle import DoorOracle
 from m3l.envs.insertion_oracle import InsertionOracle
+
+# The state each task's probe regresses on, read from the step's public info.
+STATE_OF = {
+    "insertion": lambda info: np.asarray(info["peg_pos"]) - np.asarray(info["target_pos"]),
+    "door": lambda info: np.array([info["hinge_angle"], info["handle_angle"]]),
+    "hand": lambda info: np.array([info["rotation_error"]]),
+}
+
+
+def ridge_r2(x: np.ndarray, y: np.ndarray, train: np.ndarray, alpha: float | None = None) -> float:
+    """Held-out R^2 (mean over state dims) of ridge regression on z-scored features.
+
+    The penalty defaults to a tenth of the number of training states: enough that 64-128
+    features fitted on a few hundred correlated states do not chase noise, little enough that
+    a state carried by a few feature directions still probes near 1.
+    """
+    if train.all() or not train.any():
+        return float("nan")
+    mu, sd = x[train].mean(0), x[train].std(0) + 1e-12
+    z = (x - mu) / sd
+    a = np.c_[z, np.ones(len(z))]
+    reg = (0.1 * train.sum() if alpha is None else alpha) * np.eye(a.shape[1])
+    reg[-1, -1] = 0.0  # no penalty on the intercept
+    w = np.linalg.solve(a[train].T @ a[train] + reg, a[train].T @ y[train])
+    pred, test = a[~train] @ w, y[~train]
+    ss_res = ((pred - test) ** 2).sum(0)
+    ss_tot = ((test - test.mean(0)) ** 2).sum(0) + 1e-12
+    return float(np.mean(1.0 - ss_res / ss_tot))
 
 
 def probe(path: Path, episodes: int, steps: int) -> dict[str, float | list[float]]:
     policy, cfg = load_policy(path, "cpu")
     env = make_env(cfg.task, cfg, seed=0)
     rng = np.random.default_rng(0)
-    features, values, means = [], [], []
+    features, values, means, states, episode_of = [], [], [], [], []
+    state_of = STATE_OF.get(cfg.task)
     try:
         for episode in range(episodes):
             obs, info = env.reset(seed=500 + episode)
             oracle = InsertionOracle() if cfg.task == "insertion" else None
+            door = DoorOracle() if cfg.task == "door" else None
+            if door is not None:
+                door.reset(env)
             for _ in range(steps):
                 tensor, _ = policy.obs_to_tensor(obs)
                 with torch.no_grad():
@@ -39,18 +78,30 @@ def probe(path: Path, episodes: int, steps: int) -> dict[str, float | list[float
                     values.append(float(policy.value_net(latent_vf)))
                     means.append(policy.action_net(latent_pi)[0].numpy())
                 features.append(f[0].numpy())
-                action = oracle(info) if oracle else rng.uniform(-1, 1, env.action_space.shape)
+                episode_of.append(episode)
+                if state_of is not None:
+                    states.append(state_of(info))
+                if oracle is not None:
+                    action = oracle(info)
+                elif door is not None:
+                    action = door.act(env)
+                else:
+                    action = rng.uniform(-1, 1, env.action_space.shape)
                 obs, _, terminated, truncated, info = env.step(action)
                 if terminated or truncated:
                     break
     finally:
         env.close()
-    f = np.array(features)
+    f = np.array(features, dtype=np.float64)
+    probe_r2 = float("nan")
+    if states:
+        probe_r2 = ridge_r2(f, np.array(states, dtype=np.float64), np.array(episode_of) % 2 == 0)
     return {
         "states": len(f),
         "feature_variation": float(f.std(0).mean() / np.abs(f.mean(0)).mean()),
         "value_std": float(np.std(values)),
         "action_mean_std": [round(float(v), 5) for v in np.array(means, dtype=np.float64).std(0)],
+        "state_probe_r2": probe_r2,
     }
 
 
@@ -66,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     for path in dict.fromkeys([checkpoints[0], checkpoints[-1]]):
         r = probe(path, args.episodes, args.steps)
         print(f"{path.name}: {r['states']} states; features vary by {r['feature_variation']:.2e} of their "
-              f"magnitude; value std {r['value_std']:.2e}; mean-action std per dim {r['action_mean_std']}")
+              f"magnitude; value std {r['value_std']:.2e}; mean-action std per dim {r['action_mean_std']}; "
+              f"linear probe of the state, held-out R^2 {r['state_probe_r2']:.3f}")
     return 0
 
 

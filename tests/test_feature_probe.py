@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from test_train import write_spec
@@ -39,3 +40,16 @@ def test_probe_reports_every_checkpoint_end(tmp_path, capsys):
 def test_probe_without_checkpoints_says_what_to_do(tmp_path):
     with pytest.raises(SystemExit, match="train the run first"):
         load_script().main([str(tmp_path)])
+
+
+def test_ridge_probe_tells_a_carried_state_from_none():
+    """R^2 near 1 when the state is a tiny linear direction of the features, near 0 when absent."""
+    ridge_r2 = load_script().ridge_r2
+    rng = np.random.default_rng(0)
+    state = rng.normal(size=(400, 2))
+    noise = rng.normal(size=(400, 16))
+    carried = 1.0 + 1e-4 * (noise + np.c_[state, np.zeros((400, 14))] * 5)  # 1e-4 of the magnitude
+    train = np.arange(400) % 2 == 0
+    assert ridge_r2(carried, state, train) > 0.9
+    assert ridge_r2(noise, state, train) < 0.1
+    assert np.isnan(ridge_r2(noise, state, np.ones(400, bool)))
