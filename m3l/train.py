@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch as th
 import yaml
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecNormalize
@@ -224,6 +225,32 @@ def _say(line: str) -> None:
     sys.stderr.flush()
 
 
+class _StepProgress(BaseCallback):
+    """Moves the bar at every env step: with the paper's 32,768-step rollouts a bar updated per
+    rollout stands still for many minutes, which looks like a hang."""
+
+    def __init__(self, bar: tqdm) -> None:
+        super().__init__()
+        self.bar = bar
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.num_timesteps - self.bar.n)
+        return True
+
+
+def _progress_line(cfg: RunConfig, steps: int, row: dict[str, Any], rate: float) -> str:
+    """One line per rollout on stderr, progress bar or not: under Snakemake (--no-progress) it is
+    all that train.log shows of a run that takes hours."""
+    total = cfg.train.total_steps
+    eta = datetime.timedelta(seconds=round((total - steps) / rate)) if rate > 0 else "?"
+
+    def fmt(value: float, spec: str) -> str:
+        return "n/a" if math.isnan(value) else format(value, spec)
+
+    return (f"{cfg.run_id} step {steps:,}/{total:,} ({100 * steps / total:.0f}%): {row['fps']:.1f} env steps/s, "
+            f"return {fmt(row['episode_return'], '.3g')}, success {fmt(row['success_rate'], '.2f')}, ETA {eta}")
+
+
 def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
               stop: Callable[[], bool] | None = None,
               logging: LoggingConfig | None = None) -> dict[str, Any]:
@@ -253,6 +280,7 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
         if found is not None:
             resumed_from, payload = found
             iteration = _restore(model, env, payload)
+            _say(f"{cfg.run_id}: resuming from step {model.num_timesteps:,} ({resumed_from})")
         record_device(run_dir, device_info, model.num_timesteps)
         logger = make_logger(cfg, run_dir, logging, model.num_timesteps if found else None)
         model.set_logger(logger)
@@ -264,13 +292,13 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
         _truncate_log(log_path, model.num_timesteps if found else -1)
 
         total = cfg.train.total_steps
-        _, callback = model._setup_learn(total - model.num_timesteps, None, reset_num_timesteps=False)
-        callback.on_training_start(locals(), globals())
-        last_ckpt = model.num_timesteps
-        every = cfg.train.checkpoint_every
-        new_log = not log_path.exists()
         bar = tqdm(total=total, initial=model.num_timesteps, desc=cfg.run_id, unit="step",
                    disable=not progress, dynamic_ncols=True)
+        _, callback = model._setup_learn(total - model.num_timesteps, _StepProgress(bar), reset_num_timesteps=False)
+        callback.on_training_start(locals(), globals())
+        last_ckpt = first_step = model.num_timesteps
+        every = cfg.train.checkpoint_every
+        new_log = not log_path.exists()
         start = time.time()
         with open(log_path, "a", newline="") as log_file:
             writer = csv.DictWriter(log_file, LOG_COLUMNS)
@@ -304,7 +332,9 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
                 if model.num_timesteps // every > last_ckpt // every or finished:
                     save_checkpoint(checkpoint_path(run_dir, model.num_timesteps), _capture(model, env, cfg, iteration))
                     last_ckpt = model.num_timesteps
-                bar.update(steps)
+                bar.update(model.num_timesteps - bar.n)
+                _say(_progress_line(cfg, model.num_timesteps, row,
+                                    (model.num_timesteps - first_step) / max(time.time() - start, 1e-9)))
                 if stop is not None and not finished and stop():
                     if last_ckpt != model.num_timesteps:
                         save_checkpoint(checkpoint_path(run_dir, model.num_timesteps),

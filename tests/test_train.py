@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -264,3 +265,44 @@ def test_the_device_used_is_announced_and_recorded_outside_the_config(tmp_path, 
     assert train_run(cfg, run_dir, progress=False)["resumed_from"].endswith("step_64.pt")
     devices = yaml.safe_load((run_dir / "config.yaml").read_text())["devices_used"]
     assert [d["from_step"] for d in devices] == [0, 64] and devices[1]["name"] is None
+
+
+def test_a_line_per_rollout_and_a_resume_line_without_a_progress_bar(tmp_path, capsys):
+    spec = write_spec(tmp_path / "s.yaml", env={"vec_env": "dummy"}, train={"total_steps": 128, "checkpoint_every": 64})
+    cfg = parse_spec(yaml.safe_load(spec.read_text())).runs()[0]
+    run_dir = cfg.run_dir(tmp_path)
+    train_run(cfg, run_dir, progress=False)
+    line = (r"^fake/m3l/seed0 step {step}/128 \({pct}%\): \d+\.\d env steps/s, return (n/a|-?[\d.e+-]+), "
+            r"success (n/a|[01]\.\d\d), ETA \d+:\d\d:\d\d$")
+    lines = capsys.readouterr().err.splitlines()
+    first, second = (x for x in lines if x.startswith("fake/m3l/seed0 step "))
+    assert re.match(line.format(step=64, pct=50), first), first
+    assert re.match(line.format(step=128, pct=100), second), second
+    assert not any("resuming" in x for x in lines)
+
+    os.remove(list_checkpoints(run_dir)[-1])
+    os.remove(run_dir / "done.json")
+    train_run(cfg, run_dir, progress=False)
+    lines = capsys.readouterr().err.splitlines()
+    assert any(x.startswith("fake/m3l/seed0: resuming from step 64 (") for x in lines)
+    assert [bool(re.match(line.format(step=128, pct=100), x)) for x in lines].count(True) == 1
+
+
+def test_the_progress_bar_moves_during_a_rollout(tmp_path, monkeypatch):
+    """The bar follows env steps, not rollouts: one 64-step rollout shows 2, 4, ... on the way."""
+    import m3l.train
+
+    seen = []
+
+    class Recording(m3l.train.tqdm):
+        def update(self, n=1):
+            out = super().update(n)
+            seen.append(self.n)
+            return out
+
+    monkeypatch.setattr(m3l.train, "tqdm", Recording)
+    spec = write_spec(tmp_path / "s.yaml", env={"vec_env": "dummy"}, train={"total_steps": 64, "checkpoint_every": 64})
+    cfg = parse_spec(yaml.safe_load(spec.read_text())).runs()[0]
+    train_run(cfg, cfg.run_dir(tmp_path), progress=True)
+    assert 0 < min(seen) < 64 and seen[-1] == 64
+    assert sorted(set(seen)) == list(range(2, 65, 2))  # n_envs=2: every vector step
