@@ -138,3 +138,40 @@ def test_learning_curves_of_a_variant_sweep_get_one_line_each():
     assert len(fig.axes[0].get_lines()) == 2
     legend = [t.get_text() for t in fig.legends[0].get_texts()]
     assert legend == ["m3l / easy", "m3l / paper"]
+
+
+def texts(ax):
+    return [t.get_text() for t in ax.texts]
+
+
+def test_a_success_axis_spans_zero_to_one_even_when_nothing_was_learned():
+    flat = curves(tasks=("insertion", "door"), frame_stacks=(1, 4)).assign(mean=0.0, se=0.0)
+    none = summary(tasks=("insertion",)).assign(success_mean=0.0, success_se=0.0)
+    # the success panels of each figure (learning_curves: its first row, one panel per task)
+    figures = {"baselines": fr.plot_baselines(flat).axes, "frame_stack": fr.plot_frame_stack(flat).axes,
+               "learning_curves": fr.plot_learning_curves(flat).axes[:2],
+               "generalization": fr.plot_generalization(none).axes}
+    for name, rate_axes in figures.items():
+        for ax in rate_axes:
+            low, high = ax.get_ylim()
+            assert -0.05 <= low <= 0 and 1 <= high <= 1.15, (name, low, high)
+            assert ax.get_yticks()[-1] == pytest.approx(1.0), name
+
+
+def test_zero_bars_show_their_value_and_missing_ones_say_na():
+    data = summary(tasks=("insertion", "door"), methods=("m3l", "vision_only"))
+    data.loc[(data["method"] == "m3l") & (data["task"] == "insertion"), "success_mean"] = 0.0
+    data = data[~((data["method"] == "vision_only") & (data["task"] == "door"))]
+    fig = fr.plot_generalization(data)
+    insertion, door = fig.axes
+    assert texts(insertion) == ["0.00", "0.30"]  # a zero is labelled, not just a missing bar
+    assert texts(door) == ["0.20", "n/a"]  # the method keeps its slot, marked n/a
+    assert [t.get_text() for t in door.get_xticklabels()] == ["M3L", "Vision only"]
+    assert [b.get_x() + b.get_width() / 2 for b in bars(door)] == pytest.approx([0.0])
+
+
+def test_baselines_name_the_methods_a_panel_has_no_curve_for():
+    data = curves(tasks=("insertion", "door"), methods=("m3l", "end_to_end"))
+    data = data[~((data["task"] == "door") & (data["method"] == "end_to_end"))]
+    insertion, door = fr.plot_baselines(data).axes
+    assert texts(insertion) == [] and texts(door) == ["n/a: End-to-end"]

@@ -47,6 +47,13 @@ METRIC_LABELS: dict[str, str] = {
 UNKNOWN_COLOUR = (0.5, 0.5, 0.5)
 MAIN_FRAME_STACK = 4
 STYLE = "whitegrid"
+# A rate's axis is always its whole range: autoscaling an all-zero curve gives +-0.04, which
+# reads as noise around a level instead of "nothing learned". Curves get a margin so a line at 0
+# or 1 is not hidden by the spine; bars get headroom above 1 for their value labels.
+RATE_CURVE_YLIM = (-0.02, 1.02)
+RATE_BAR_YLIM = (0.0, 1.12)
+RATE_METRICS = ("success", "success_rate")
+NOT_AVAILABLE = "n/a"
 
 
 def method_label(method: str) -> str:
@@ -89,6 +96,11 @@ def _empty(fig: Figure, message: str) -> Figure:
     return fig
 
 
+def _rate_axis(ax, ylim: tuple[float, float] = RATE_CURVE_YLIM) -> None:
+    ax.set_ylim(*ylim)
+    ax.set_yticks(np.linspace(0.0, 1.0, 6))
+
+
 def _method_legend(fig: Figure, methods: Sequence[str], lines: bool = False) -> None:
     def handle(m):
         if lines:
@@ -104,6 +116,8 @@ def plot_generalization(summary: pd.DataFrame, *, condition: str = "test",
     """Fig. 5: one panel per task, one bar per method, mean +- s.e. over seeds.
 
     Reads ``summarize`` output: task, method, condition, ``<metric>_mean``, ``<metric>_se``.
+    Every bar carries its value, so a zero is read as a zero and not as a bar left out; a method
+    without a result in a task keeps its slot there, marked n/a.
     """
     mean_col, se_col = f"{metric}_mean", f"{metric}_se"
     _require(summary, ("task", "method", "condition", mean_col, se_col), "plot_generalization")
@@ -116,26 +130,39 @@ def plot_generalization(summary: pd.DataFrame, *, condition: str = "test",
         if data.empty:
             return _empty(fig, f"no {condition}-condition results")
         tasks = _ordered(data["task"].unique(), TASKS)
+        methods = _ordered(data["method"].unique(), METHOD_ORDER)
         for ax, task in zip(_task_axes(fig, tasks, sharey=True), tasks):
-            _bars(ax, data[data["task"] == task], mean_col, se_col)
+            _bars(ax, data[data["task"] == task], methods, mean_col, se_col,
+                  "{:.2f}" if metric in RATE_METRICS else "{:.3g}")
         axes = fig.axes
         axes[0].set_ylabel(f"{METRIC_LABELS.get(metric, metric)} ({condition})")
-        if metric == "success":
-            axes[0].set_ylim(0, 1.05)
-        _method_legend(fig, _ordered(data["method"].unique(), METHOD_ORDER))
+        if metric in RATE_METRICS:
+            _rate_axis(axes[0], RATE_BAR_YLIM)
+        _method_legend(fig, methods)
     return fig
 
 
-def _bars(ax, sub: pd.DataFrame, mean_col: str, se_col: str) -> None:
-    methods = _ordered(sub["method"].unique(), METHOD_ORDER)
-    sub = sub.set_index("method").loc[methods].reset_index()
-    sns.barplot(data=sub, x="method", y=mean_col, hue="method", order=methods,
-                hue_order=methods, palette={m: method_colour(m) for m in methods},
-                errorbar=None, legend=False, saturation=1.0, ax=ax)
-    se = sub[se_col].to_numpy(float)
-    has_se = np.isfinite(se)  # a single seed has no s.e.: no error bar rather than a zero one
-    ax.errorbar(np.arange(len(methods))[has_se], sub[mean_col].to_numpy(float)[has_se],
+def _bars(ax, sub: pd.DataFrame, methods: Sequence[str], mean_col: str, se_col: str,
+          fmt: str) -> None:
+    sub = sub.set_index("method").reindex(methods).rename_axis("method").reset_index()
+    present = sub[sub[mean_col].notna()]
+    if len(present):
+        sns.barplot(data=present, x="method", y=mean_col, hue="method", order=methods,
+                    hue_order=methods, palette={m: method_colour(m) for m in methods},
+                    errorbar=None, legend=False, saturation=1.0, ax=ax)
+    mean, se = sub[mean_col].to_numpy(float), sub[se_col].to_numpy(float)
+    has_se = np.isfinite(se) & np.isfinite(mean)  # one seed: no error bar rather than a zero one
+    ax.errorbar(np.arange(len(methods))[has_se], mean[has_se],
                 yerr=se[has_se], fmt="none", ecolor="black", capsize=3, linewidth=1)
+    for x, (m, e) in enumerate(zip(mean, se)):
+        if not np.isfinite(m):
+            ax.annotate(NOT_AVAILABLE, (x, 0), xytext=(0, 2), textcoords="offset points", ha="center",
+                        va="bottom", fontsize=7, color="dimgray")
+            continue
+        below = m < 0  # a negative return: its label goes under the bar
+        tip = m + (np.nan_to_num(e) * (-1 if below else 1))
+        ax.annotate(fmt.format(m), (x, tip), xytext=(0, -2 if below else 2), textcoords="offset points",
+                    ha="center", va="top" if below else "bottom", fontsize=7)
     ax.set_xticks(np.arange(len(methods)), [method_label(m) for m in methods], rotation=35,
                   ha="right")
     ax.set_xlabel("")
@@ -166,7 +193,8 @@ def _draw_curves(ax, data: pd.DataFrame, hue: str, order: Sequence, colours: dic
 def plot_baselines(curves: pd.DataFrame, *, metric: str = "success_rate") -> Figure:
     """Fig. 6: training curves per task, one line per method, mean +- s.e. bands over seeds.
 
-    Reads ``learning_curves`` output: task, method, metric, env_steps, mean, se.
+    Reads ``learning_curves`` output: task, method, metric, env_steps, mean, se. A success axis
+    spans 0-1 whatever the curves do; a panel lacking some method's curve names it as n/a.
     """
     _curve_columns(curves, "plot_baselines")
     data = _main_setting(curves[curves["metric"] == metric])
@@ -175,13 +203,21 @@ def plot_baselines(curves: pd.DataFrame, *, metric: str = "success_rate") -> Fig
         if data.empty:
             return _empty(fig, f"no {metric} curves")
         tasks = _ordered(data["task"].unique(), TASKS)
-        for ax, task in zip(_task_axes(fig, tasks, sharey=metric == "success_rate"), tasks):
+        everyone = _ordered(data["method"].unique(), METHOD_ORDER)
+        for ax, task in zip(_task_axes(fig, tasks, sharey=metric in RATE_METRICS), tasks):
             sub = data[data["task"] == task]
             methods = _ordered(sub["method"].unique(), METHOD_ORDER)
             _draw_curves(ax, sub, "method", methods, {m: method_colour(m) for m in methods},
                          {m: method_label(m) for m in methods})
+            missing = [method_label(m) for m in everyone if m not in methods]
+            if missing:
+                ax.text(0.02, 0.98, f"{NOT_AVAILABLE}: {', '.join(missing)}", transform=ax.transAxes,
+                        ha="left", va="top", fontsize=7, color="dimgray",
+                        bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8})
+            if metric in RATE_METRICS:
+                _rate_axis(ax)
         fig.axes[0].set_ylabel(METRIC_LABELS.get(metric, metric))
-        _method_legend(fig, _ordered(data["method"].unique(), METHOD_ORDER), lines=True)
+        _method_legend(fig, everyone, lines=True)
     return fig
 
 
@@ -215,8 +251,8 @@ def plot_learning_curves(curves: pd.DataFrame) -> Figure:
                 present = [k for k in lines if k in set(sub["_line"])]
                 if present:
                     _draw_curves(ax, sub, "_line", present, colours, labels)
-                if metric == "success_rate":
-                    ax.set_ylim(-0.02, 1.02)  # a rate: never an axis around 0 that invents negative rates
+                if metric in RATE_METRICS:
+                    _rate_axis(ax)  # a rate: never an axis around 0 that invents negative rates
                 if row == 0:
                     ax.set_title(TASK_LABELS.get(task, task))
                 if col == 0:
@@ -247,6 +283,8 @@ def plot_frame_stack(curves: pd.DataFrame, *, task: str = "insertion", method: s
         _draw_curves(ax, data, "frame_stack", ks, colours, labels)
         ax.set_title(f"{method_label(method)}, {TASK_LABELS.get(task, task)}")
         ax.set_ylabel(METRIC_LABELS.get(metric, metric))
+        if metric in RATE_METRICS:
+            _rate_axis(ax)
         ax.legend(handles=[Line2D([], [], color=colours[k], label=labels[k], linewidth=2)
                            for k in ks],
                   title="Frame stack", frameon=False)
