@@ -10,6 +10,10 @@ import os
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     os.environ["MUJOCO_GL"] = "egl"
 
+from m3l.envs.notices import silence  # noqa: E402
+
+silence()  # before robosuite or gymnasium-robotics is imported
+
 from gymnasium.envs.registration import register  # noqa: E402
 
 from m3l.envs.wrappers import frame_stack  # noqa: E402
