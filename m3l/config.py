@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import importlib.util
 import json
+import sys
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -290,6 +292,16 @@ class LoggingConfig(Strict):
 
     tensorboard: bool = Field(True, description="event files in each run directory")
     wandb: WandbConfig | None = Field(None, description="None: W&B is never imported")
+
+    @field_validator("wandb")
+    @classmethod
+    def _wandb_installed(cls, value: WandbConfig | None) -> WandbConfig | None:
+        """Fail when the spec loads, not after a run directory exists and the envs are built."""
+        # sys.modules first: an imported module (or a test's stand-in) may have no __spec__
+        if value is not None and sys.modules.get("wandb") is None and importlib.util.find_spec("wandb") is None:
+            raise ValueError("needs the wandb package, which is not installed: pip install wandb "
+                             "(or pip install -e .[wandb]), or remove the logging.wandb block")
+        return value
 
 
 # --- the whole spec --------------------------------------------------------------------------

@@ -10,9 +10,11 @@ import types
 from pathlib import Path
 
 import pytest
+import yaml
 from conftest import TINY_MODEL
 
 from m3l.checkpoint import list_checkpoints
+from m3l.run import main as run_main
 from m3l.spec import SpecError, parse_spec
 from m3l.train import train_run
 
@@ -68,7 +70,8 @@ def test_tensorboard_can_be_switched_off(tmp_path):
     assert not list(cfg.run_dir(tmp_path).rglob("events.out.tfevents.*"))
 
 
-def test_logging_block_is_validated_and_never_changes_the_run():
+def test_logging_block_is_validated_and_never_changes_the_run(monkeypatch):
+    monkeypatch.setitem(sys.modules, "wandb", FakeWandb())  # installed or not, parsing is the same
     plain = spec_with()
     logged = spec_with(logging={"tensorboard": False, "wandb": {"project": "m3l", "entity": "lab",
                                                                 "mode": "offline", "tags": ["a"]}})
@@ -79,6 +82,19 @@ def test_logging_block_is_validated_and_never_changes_the_run():
         spec_with(logging={"wandb": {"project": "m3l", "mode": "sometimes"}})
     with pytest.raises(SpecError, match="logging.wandb.projet"):
         spec_with(logging={"wandb": {"projet": "m3l"}})
+
+
+def test_wandb_block_without_wandb_fails_when_the_spec_loads(tmp_path, monkeypatch):
+    """Not hours later in the first run's logger, after its directory was made."""
+    monkeypatch.setitem(sys.modules, "wandb", None)  # import wandb -> ImportError, as when absent
+    with pytest.raises(SpecError, match=r"logging.wandb.*pip install wandb"):
+        spec_with(logging={"wandb": {"project": "m3l"}})
+    spec_file = tmp_path / "spec.yaml"
+    spec_file.write_text(yaml.safe_dump({"experiment": "w", "tasks": ["insertion"], "methods": ["m3l"],
+                                         "seeds": [0], "logging": {"wandb": {"project": "m3l"}}}))
+    for argv in ([str(spec_file), "--dry-run"], [str(spec_file), "--results-root", str(tmp_path / "results")]):
+        assert run_main(argv) == 2
+    assert not (tmp_path / "results").exists()
 
 
 class FakeWandb(types.ModuleType):
