@@ -1,0 +1,5 @@
+# One sentence per committed run for the "what it shows" column of docs/evidence/README.md
+# (scripts/evidence_table.py builds every other column from the files themselves).
+cpu_insertion/insertion_m3l_seed0: "returns rise but nothing inserts: an open-loop aim, the features vary by 1e-4 across states (feature_probe.txt)"
+cpu_insertion/insertion_vision_only_seed0: "the same budget without touch: the same blind features, the same 0%"
+cpu_insertion/run1_12k_std1/insertion_m3l_seed0: "the release's std 1 at 12k steps: exploration noise alone is not what limits it"

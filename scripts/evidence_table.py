@@ -1,0 +1,112 @@
+"""The table of every committed run in docs/evidence/, rebuilt from the files themselves.
+
+    python scripts/evidence_table.py           # rewrite the table in docs/evidence/README.md
+    python scripts/evidence_table.py --check   # exit 1 if the README's table is out of date
+
+A run is any directory under docs/evidence/ holding config.yaml, train_log.csv and eval.csv (as
+scripts/collect_evidence.py copies them). Its row: where it lives, task, method (and variant),
+env steps trained, model width, the machine (machine.json of its experiment), the first and last
+training return (stochastic, rolling episode mean), the last training success, and the harness
+evaluation's success and return per condition. The "what it shows" column is the only
+hand-written part: docs/evidence/shows.yaml maps a run's directory to one sentence. Numbers are
+never typed by hand, so the table cannot drift from the evidence.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import pandas as pd
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+EVIDENCE = ROOT / "docs" / "evidence"
+README = EVIDENCE / "README.md"
+SHOWS = EVIDENCE / "shows.yaml"
+BEGIN, END = "<!-- evidence-table:begin -->", "<!-- evidence-table:end -->"
+
+
+def run_dirs(root: Path = EVIDENCE) -> list[Path]:
+    return sorted(p.parent for p in root.rglob("eval.csv")
+                  if (p.parent / "config.yaml").is_file() and (p.parent / "train_log.csv").is_file())
+
+
+def machine_of(run: Path, root: Path) -> str:
+    for parent in [run, *run.parents]:
+        if (parent / "machine.json").is_file():
+            m = json.loads((parent / "machine.json").read_text())
+            amx = "AMX" if m.get("flags", {}).get("amx_tile") else "no AMX"
+            return f"{m.get('cores', '?')}-core {m.get('cpu_model', '?')} ({amx})"
+        if parent == root:
+            break
+    return "?"
+
+
+def row(run: Path, root: Path, shows: dict[str, str]) -> dict[str, str]:
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    log = pd.read_csv(run / "train_log.csv")
+    ev = pd.read_csv(run / "eval.csv")
+    by = ev.groupby("condition").agg(success=("success", "mean"), ret=("return", "mean"), n=("success", "size"))
+
+    def cond(name: str) -> str:
+        if name not in by.index:
+            return "n/a"
+        r = by.loc[name]
+        return f"{r.success:.0%} of {int(r.n)}, {r.ret:.3g}"
+
+    key = run.relative_to(root).as_posix()
+    method = cfg["method"] + (f" ({cfg['variant']})" if cfg.get("variant") else "")
+    return {
+        "run": f"[`{key}`]({key}/)",
+        "task": cfg["task"],
+        "method": method,
+        "env steps": f"{int(log.env_steps.iloc[-1]):,}",
+        "model": f"dim {cfg['model']['dim']}, depth {cfg['model']['depth']}",
+        "machine": machine_of(run, root),
+        "training return, first -> last": f"{log.episode_return.iloc[0]:.3g} -> {log.episode_return.iloc[-1]:.3g}",
+        "training success, last": f"{log.success_rate.iloc[-1]:.0%}",
+        "eval train: success, return": cond("train"),
+        "eval test: success, return": cond("test"),
+        "what it shows": shows.get(key, ""),
+    }
+
+
+def table(root: Path = EVIDENCE, shows_file: Path = SHOWS) -> str:
+    shows = yaml.safe_load(shows_file.read_text()) if shows_file.is_file() else {}
+    rows = [row(r, root, shows or {}) for r in run_dirs(root)]
+    if not rows:
+        return "(no committed runs)"
+    header = list(rows[0])
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r[h] for h in header) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def with_table(text: str, body: str) -> str:
+    if BEGIN not in text or END not in text:
+        raise SystemExit(f"{README} has no {BEGIN} ... {END} markers: add them where the table goes")
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    return f"{head}{BEGIN}\n{body}\n{END}{tail}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="exit 1 if the README's table is stale")
+    args = parser.parse_args(argv)
+    current = README.read_text()
+    wanted = with_table(current, table())
+    if args.check:
+        if wanted != current:
+            print(f"{README} is out of date: run python scripts/evidence_table.py", file=sys.stderr)
+            return 1
+        return 0
+    README.write_text(wanted)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
