@@ -18,6 +18,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+from m3l.report import figures_dir
 from m3l.spec import load_spec
 
 RUN_FILES = ("train_log.csv", "eval.csv", "eval.json", "config.yaml")
@@ -46,7 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("out", type=Path)
     parser.add_argument("--results-root", type=Path, default=Path("results"))
     parser.add_argument("--figures-dir", type=Path, default=None,
-                        help="where the report wrote learning_curves.pdf/png (default: the spec's)")
+                        help="the --figures-dir the report was given (figures are read from DIR/<experiment>/; "
+                             "default: the spec's report.figures_dir)")
     parser.add_argument("--command", required=True, help="the exact command that produced the runs")
     args = parser.parse_args(argv)
 
@@ -65,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in EXPERIMENT_FILES:
         if (experiment / name).is_file():
             copied.append(Path(shutil.copy2(experiment / name, args.out / name)))
-    figures = args.figures_dir or Path(spec.report.figures_dir if spec.report else "figures")
+    figures = figures_dir(spec, args.figures_dir)
     for suffix in ("pdf", "png"):
         figure = figures / f"learning_curves.{suffix}"
         if figure.is_file():
