@@ -24,12 +24,13 @@ blocks) live in :mod:`m3l.config`; this module reads spec files into them.
 
 from __future__ import annotations
 
+import difflib
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import yaml
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 # The schema lives in m3l.config; these names stay importable from here.
 from m3l.config import (  # noqa: F401
@@ -85,8 +86,25 @@ def _messages_top(err: ValidationError) -> str:
     for e in err.errors():
         loc = ".".join(str(x) for x in e["loc"])
         msg = e["msg"].removeprefix("Value error, ")
+        if e["type"] == "extra_forbidden":
+            msg += _closest_field(e["loc"])
         parts.append(f"{loc}: {msg}" if loc else msg)
     return "; ".join(parts)
+
+
+def _closest_field(loc: tuple[Any, ...]) -> str:
+    """'; did you mean train.total_steps?' for a misspelt key, found by walking the schema."""
+    model: Any = Spec
+    for key in loc[:-1]:
+        field = model.model_fields.get(str(key)) if isinstance(model, type) and issubclass(model, BaseModel) else None
+        annotation = getattr(field, "annotation", None)
+        model = next((a for a in (annotation, *get_args(annotation))
+                      if isinstance(a, type) and issubclass(a, BaseModel)), None)
+        if model is None:
+            return ""
+    match = difflib.get_close_matches(str(loc[-1]), list(model.model_fields), n=1)
+    prefix = ".".join(str(k) for k in loc[:-1])
+    return f"; did you mean {prefix + '.' if prefix else ''}{match[0]}?" if match else ""
 
 
 def _merge(base: Any, over: Any) -> Any:
@@ -133,8 +151,46 @@ def load_with_includes(path: str | Path, _chain: tuple[Path, ...] = ()) -> Any:
     return _merge(merged, data)
 
 
-def load_spec(path: str | Path) -> Spec:
-    return parse_spec(_drop_nulls(load_with_includes(path)), str(path))
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``train.total_steps=1000`` -> (["train", "total_steps"], 1000); values are YAML (``[0]``,
+    ``1e-4``, ``null``, ``cpu``), read by the same loader as spec files."""
+    key, sep, value = text.partition("=")
+    path = key.strip().split(".")
+    if not sep or not all(path):
+        raise SpecError(f"override {text!r}: write KEY=VALUE with a dotted key, e.g. train.total_steps=1000")
+    try:
+        return path, yaml.load(value, Loader=_Loader)
+    except yaml.YAMLError as err:
+        raise SpecError(f"override {text!r}: the value is not valid YAML: {err}") from None
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """The spec's mapping with command-line overrides set on top (last one wins), before the
+    schema validates it: an override is checked exactly as the same key in the file would be."""
+    data = _merge({}, data)
+    for text in overrides:
+        path, value = parse_override(text)
+        node = data
+        for depth, key in enumerate(path[:-1]):
+            child = node.setdefault(key, {})
+            if not isinstance(child, dict):
+                where = ".".join(path[: depth + 1])
+                raise SpecError(f"override {text!r}: {where} is {child!r}, not a mapping of keys")
+            node[key] = child = dict(child)
+            node = child
+        node[path[-1]] = value
+    return data
+
+
+def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
+    """The spec at ``path`` with its includes, then ``overrides`` (``KEY=VALUE``) on top."""
+    data = load_with_includes(path)
+    if overrides:
+        if not isinstance(data, dict):
+            raise SpecError(f"{path}: a spec must be a mapping, got {type(data).__name__}")
+        data = apply_overrides(data, overrides)
+    source = f"{path} (with {' '.join(overrides)})" if overrides else str(path)
+    return parse_spec(_drop_nulls(data), source)
 
 
 def diff_configs(old: Any, new: Any, prefix: str = "") -> list[str]:

@@ -119,3 +119,39 @@ def test_diff_configs_names_fields():
     a = spec().runs()[0].to_dict()
     b = spec(train={"learning_rate": 3e-4}, model={"depth": 2}).runs()[0].to_dict()
     assert diff_configs(a, b) == ["model.depth", "train.learning_rate"]
+
+
+def _spec_file(tmp_path):
+    path = tmp_path / "spec.yaml"
+    path.write_text("experiment: o\ntasks: [insertion]\nmethods: [m3l]\nseeds: [0]\n"
+                    "train: {total_steps: 2048, checkpoint_every: 1024}\n")
+    return path
+
+
+def test_command_line_overrides_set_dotted_keys_through_the_schema(tmp_path):
+    s = load_spec(_spec_file(tmp_path), ["train.total_steps=4096", "seeds=[0, 3]", "train.learning_rate=1e-3",
+                                         "env.kwargs.start_range=0.0", "train.device=cpu"])
+    runs = s.runs()
+    assert [r.seed for r in runs] == [0, 3]
+    assert runs[0].train.total_steps == 4096 and runs[0].train.learning_rate == 1e-3
+    assert runs[0].train.checkpoint_every == 1024  # untouched keys keep the file's value
+    assert runs[0].env.kwargs == {"start_range": 0.0} and runs[0].train.device == "cpu"
+    # an override is the same as writing the key into the file: same resolved config, same hash
+    written = tmp_path / "written.yaml"
+    written.write_text(_spec_file(tmp_path).read_text().replace("total_steps: 2048", "total_steps: 4096"))
+    assert load_spec(written).runs()[0].config_hash() == load_spec(_spec_file(tmp_path), ["train.total_steps=4096"]).runs()[0].config_hash()
+
+
+@pytest.mark.parametrize("override, words", [
+    ("train.total_step=5", "train.total_step: Extra inputs are not permitted; did you mean train.total_steps?"),
+    ("eval.episode=3", "did you mean eval.episodes?"),
+    ("trian.lr=1", "did you mean train?"),
+    ("train.total_steps=abc", "train.total_steps: Input should be a valid integer"),
+    ("train.total_steps", "write KEY=VALUE"),
+    ("train.total_steps.x=1", "train.total_steps is 2048, not a mapping"),
+    ("train.total_steps=1000", "checkpoint_every is larger than train.total_steps"),
+])
+def test_bad_overrides_name_the_field(tmp_path, override, words):
+    with pytest.raises(SpecError) as err:
+        load_spec(_spec_file(tmp_path), [override])
+    assert words in str(err.value)
