@@ -29,7 +29,7 @@ the caption) into ``videos/step_<N>/<condition>_ep<k>.mp4``, and ``videos/index.
 Exit status, as from ``python -m m3l.run SPEC --stage eval``: 0 done; 2 the spec or the command
 is wrong (no such spec, unknown ``--run``, an ``eval.device`` this machine lacks); 4 a run cannot
 be evaluated (not trained, unfinished, or a checkpoint that is corrupt, of the legacy format or
-from another config: the message says which).
+from another config: the message says which); 130 interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -68,6 +68,10 @@ PACKAGES = ("m3l", "torch", "numpy", "mujoco", "gymnasium", "stable-baselines3",
 
 
 EXIT_EVAL = EXIT_UNUSABLE  # one code for an unusable run or checkpoint, from every command
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, what a shell reports for a command ended by Ctrl-C
+INTERRUPTED = ("interrupted during evaluation; no partial eval.csv or eval.json is left (each is written "
+               "whole when its run is done): rerun the same command, with --skip-evaluated to skip the "
+               "runs already evaluated")
 
 
 class EvalError(RuntimeError):
@@ -365,6 +369,9 @@ def main(argv: list[str] | None = None) -> int:
     except EvalError as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_EVAL
+    except KeyboardInterrupt:
+        print(INTERRUPTED, file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
 
 

@@ -11,7 +11,8 @@ refused before anything is trained.
 Exit status, the same for the same error here and from ``python -m m3l.evaluate``: 0 done; 2 the
 spec or the command is wrong (no such spec, unknown ``--run``, a device this machine lacks); 3 a
 run directory belongs to another config; 4 a run cannot be used as it stands (another trainer
-holds it; it has no, unfinished or unreadable checkpoints: corrupt, legacy, another config).
+holds it; it has no, unfinished or unreadable checkpoints: corrupt, legacy, another config);
+130 interrupted (Ctrl-C): the message says from which step a rerun of the same command resumes.
 """
 
 from __future__ import annotations
@@ -23,10 +24,24 @@ from pathlib import Path
 
 from m3l.cost import add_cost_arguments, format_estimate, parse_overrides, run_state
 from m3l.device import DeviceError, resolve_device
-from m3l.evaluate import EXIT_EVAL, EvalError, evaluate_spec, spec_eval_config
+from m3l.evaluate import (
+    EXIT_EVAL,
+    EXIT_INTERRUPTED,
+    INTERRUPTED,
+    EvalError,
+    evaluate_spec,
+    spec_eval_config,
+)
 from m3l.launch import RunLockedError, add_launcher_arguments, launch, run_lock
 from m3l.spec import RunConfig, SpecError, load_spec, select
-from m3l.train import ConfigMismatchError, is_done, prepare_run_dir, train_run
+from m3l.train import (
+    ConfigMismatchError,
+    RunInterrupted,
+    is_done,
+    prepare_run_dir,
+    resume_step,
+    train_run,
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -101,12 +116,21 @@ def main(argv: list[str] | None = None) -> int:
         except RunLockedError as err:
             print(f"error: {err}", file=sys.stderr)
             return 4
+        except KeyboardInterrupt as err:  # a traceback would bury the one thing to know: what next
+            if not isinstance(err, RunInterrupted):  # before the run's loop started
+                step = resume_step(run_dir, cfg)
+                err = RunInterrupted(cfg.run_id, step, step)
+            print(err, file=sys.stderr)
+            return EXIT_INTERRUPTED
     return _evaluate(spec, runs, args) if args.stage == "all" else 0
 
 
 def _evaluate(spec, runs: list[RunConfig], args: argparse.Namespace) -> int:
     try:
         evaluate_spec(spec, runs, args.results_root, skip_existing=args.skip_evaluated)
+    except KeyboardInterrupt:
+        print(INTERRUPTED, file=sys.stderr)
+        return EXIT_INTERRUPTED
     except DeviceError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

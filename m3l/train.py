@@ -10,15 +10,20 @@ uninterrupted one.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import datetime
 import json
 import math
 import os
 import random
+import signal
 import sys
+import threading
 import time
+import warnings
 from collections.abc import Callable
+from multiprocessing import resource_tracker
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +33,7 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.utils import LinearSchedule
-from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnvWrapper, VecNormalize
 from tqdm.auto import tqdm
 
 from m3l.algo import PPOMAE, CompactDictRolloutBuffer
@@ -57,6 +62,17 @@ LOG_COLUMNS = [
 
 class TrainingInterrupted(RuntimeError):
     """``stop()`` asked to stop (SLURM's time-limit signal): a checkpoint of this step was saved."""
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a run, with what a rerun needs to know: the step reached and the step a rerun
+    resumes from (the newest valid checkpoint, 0 without one). Nothing half-written is left:
+    every file is written atomically, and the steps after the checkpoint are simply redone."""
+
+    def __init__(self, run_id: str, step: int, resume_step: int) -> None:
+        super().__init__(f"{run_id}: interrupted at step {step:,}; rerun the same command to resume "
+                         f"from step {resume_step:,}")
+        self.run_id, self.step, self.resume_step = run_id, step, resume_step
 
 
 class ConfigMismatchError(RuntimeError):
@@ -100,9 +116,32 @@ def build_model(cfg: RunConfig, env: Any, device: th.device | None = None) -> PP
     )
 
 
+@contextlib.contextmanager
+def _sigint_blocked() -> Any:
+    """SIGINT blocked in this thread while env workers start, so that they inherit the mask
+    (fork, forkserver and spawn alike) and never see a Ctrl-C.
+
+    A terminal's Ctrl-C reaches the whole process group; workers that took it would each die or
+    print a traceback, and the trainer's close would then wait on dead pipes. Blocked rather than
+    ignored: a Ctrl-C in the meantime stays pending and interrupts the trainer once unblocked.
+    multiprocessing's resource tracker is started first because starting it unblocks SIGINT in
+    the calling thread, which would hand an unmasked forkserver (and its workers) the signal.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    resource_tracker.ensure_running()
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 def make_training_env(cfg: RunConfig) -> VecNormalize:
     """Parallel envs + reward normalisation exactly as the release (norm_obs False)."""
-    venv = make_vec_env(cfg.task, cfg, cfg.seed, "train", cfg.train.n_envs)
+    with _sigint_blocked():
+        venv = make_vec_env(cfg.task, cfg, cfg.seed, "train", cfg.train.n_envs)
     return VecNormalize(venv, norm_obs=False, norm_reward=cfg.train.normalize_reward, gamma=cfg.train.gamma)
 
 
@@ -214,6 +253,32 @@ def _restore(model: PPOMAE, env: VecNormalize, payload: dict[str, Any]) -> int:
 
 # --- the run ----------------------------------------------------------------------------------------
 
+def resume_step(run_dir: str | Path, cfg: RunConfig) -> int:
+    """The step a rerun of ``cfg`` in ``run_dir`` resumes from: its newest valid checkpoint's, or 0."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # skipped files are reported when the rerun resumes
+        found = latest_valid_checkpoint(run_dir, cfg.config_hash())
+    return int(found[1]["num_timesteps"]) if found else 0
+
+
+def _close_env(env: VecNormalize, interrupted: bool) -> None:
+    """Close the envs; after a Ctrl-C, end the workers instead of asking them to close: a step
+    may be half received, and SubprocVecEnv.close would wait for replies that never come."""
+    base = env
+    while isinstance(base, VecEnvWrapper):
+        base = base.venv
+    if not (interrupted and isinstance(base, SubprocVecEnv)):
+        env.close()
+        return
+    for process in base.processes:
+        process.terminate()
+    for process in base.processes:
+        process.join(timeout=10)
+    for remote in base.remotes:
+        remote.close()
+    base.closed = True
+
+
 def _mean(values: Any) -> float:
     values = list(values)
     return float(np.mean(values)) if values else math.nan
@@ -261,6 +326,7 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
     job that SLURM is about to end loses no finished iteration (m3l.launch.TrainJob uses it).
     ``logging`` (the spec's ``logging:`` block) picks the curve sinks besides train_log.csv
     (:mod:`m3l.tracking`: TensorBoard by default, W&B on request); it never changes training.
+    A Ctrl-C raises :class:`RunInterrupted` (a KeyboardInterrupt) that says where a rerun resumes.
     """
     device = resolve_device(cfg.train.device, "train.device")  # before anything is created
     run_dir = prepare_run_dir(cfg, run_dir)
@@ -272,7 +338,8 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
     _say(startup_line(f"{cfg.run_id}: training", device_info, "train.device"))
 
     env = make_training_env(cfg)
-    logger = None
+    logger = bar = model = None
+    interrupted = False
     try:
         model = build_model(cfg, env, device)
         iteration, resumed_from = 0, None
@@ -355,7 +422,14 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
         }
         atomic_write_json(run_dir / "done.json", summary)
         return summary
+    except KeyboardInterrupt:
+        interrupted = True
+        if bar is not None:
+            bar.close()
+        resume = resume_step(run_dir, cfg)
+        step = int(model.num_timesteps) if model is not None else resume
+        raise RunInterrupted(cfg.run_id, max(step, resume), resume) from None
     finally:
         if logger is not None:
             logger.close()
-        env.close()
+        _close_env(env, interrupted)

@@ -182,3 +182,20 @@ def test_a_corrupt_checkpoint_gives_one_message_and_one_exit_code_from_both_comm
         err = capsys.readouterr().err
         assert "run fake/m3l/seed0:" in err and "step_64.pt: unreadable: corrupt or not a checkpoint" in err
         assert "upgrade-trusted" not in err and "Traceback" not in err
+
+
+def test_ctrl_c_during_evaluation_exits_130_with_nothing_half_written(trained, monkeypatch, capsys):
+    spec_path, _, _, run_dir, root = trained
+    before = {name: (run_dir / name).read_bytes() for name in (ev.EVAL_FILE, ev.PROVENANCE_FILE)
+              if (run_dir / name).exists()}
+
+    def ctrl_c(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ev, "run_episode", ctrl_c)
+    for command in (lambda: run_main([str(spec_path), "--stage", "eval", "--results-root", str(root)]),
+                    lambda: ev.main([str(spec_path), "--results-root", str(root)])):
+        assert command() == 130
+        assert capsys.readouterr().err.rstrip().endswith(ev.INTERRUPTED)
+    assert {name: (run_dir / name).read_bytes() for name in before} == before
+    assert not [p for p in run_dir.iterdir() if ".tmp." in p.name]

@@ -306,3 +306,59 @@ def test_the_progress_bar_moves_during_a_rollout(tmp_path, monkeypatch):
     train_run(cfg, cfg.run_dir(tmp_path), progress=True)
     assert 0 < min(seen) < 64 and seen[-1] == 64
     assert sorted(set(seen)) == list(range(2, 65, 2))  # n_envs=2: every vector step
+
+
+def _descendants(pid: int) -> list[int]:
+    parents = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parents[int(stat.parent.name)] = int(fields[1])
+    found, frontier = [], [pid]
+    while frontier:
+        children = [c for c, p in parents.items() if p in frontier]
+        found += children
+        frontier = children
+    return found
+
+
+def _sigint_blocked_or_ignored(pid: int) -> bool:
+    status = dict(line.split(":\t", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+                  if ":\t" in line)
+    return bool((int(status["SigBlk"], 16) | int(status["SigIgn"], 16)) & (1 << (signal.SIGINT - 1)))
+
+
+def test_ctrl_c_says_where_a_rerun_resumes_and_leaves_nothing_half_written(tmp_path):
+    """A terminal's Ctrl-C (SIGINT to the whole process group, env workers included)."""
+    spec = write_spec(tmp_path / "spec.yaml", train={"total_steps": 1024})
+    root = tmp_path / "results"
+    cmd = [sys.executable, str(HERE / "run_with_fakes.py"), str(spec), "--results-root", str(root)]
+    run_dir = root / "smoke" / "fake" / "m3l" / "seed0"
+    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.time() + 60
+    while not list_checkpoints(run_dir) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    assert proc.poll() is None and list_checkpoints(run_dir), "no checkpoint, or finished before the Ctrl-C"
+    if Path("/proc/self/status").exists():  # Linux: only the trainer may take the Ctrl-C
+        helpers = _descendants(proc.pid)
+        assert len(helpers) >= 2  # the env workers (and multiprocessing's forkserver and resource tracker)
+        assert all(_sigint_blocked_or_ignored(pid) for pid in helpers), helpers
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-3000:]
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-3000:]
+    found = re.search(r"fake/m3l/seed0: interrupted at step ([\d,]+); rerun the same command to resume from "
+                      r"step ([\d,]+)$", err, re.MULTILINE)
+    assert found, err[-3000:]
+    step, resume = (int(g.replace(",", "")) for g in found.groups())
+    assert resume == load_checkpoint(list_checkpoints(run_dir)[-1])["num_timesteps"] and resume <= step < 1024
+    assert not [p.name for p in run_dir.rglob("*") if ".tmp." in p.name]
+    assert not (run_dir / "done.json").exists()
+
+    out = subprocess.run([*cmd, "--no-progress"], env=ENV, capture_output=True, text=True, timeout=120, check=False)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert f"resuming from step {resume:,} (" in out.stderr
+    assert [int(r["env_steps"]) for r in read_log(run_dir)] == list(range(64, 1025, 64))
