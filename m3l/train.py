@@ -127,7 +127,7 @@ def _sigint_blocked() -> Any:
     multiprocessing's resource tracker is started first because starting it unblocks SIGINT in
     the calling thread, which would hand an unmasked forkserver (and its workers) the signal.
     """
-    if threading.current_thread() is not threading.main_thread():
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
         yield
         return
     resource_tracker.ensure_running()
