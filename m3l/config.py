@@ -235,7 +235,9 @@ class SlurmConfig(Strict):
     gpus: NonNegInt = Field(1, description="GPUs per run (the paper-size update needs one)")
     cpus_per_task: PosInt | None = Field(
         None, description="None: train.n_envs + 2 (one core per env process, the learner, slack)")
-    mem_gb: float = Field(40.0, gt=0, description="paper size needs 26-29 GB host memory (ECOSYSTEM)")
+    mem_gb: float = Field(
+        40.0, gt=0,
+        description="paper size needs 26-29 GB host memory (docs/fidelity.md#rollout-buffer)")
     time_min: PosInt = Field(24 * 60, description="per allocation; longer runs requeue and resume")
     signal_delay_s: PosInt = Field(
         300, description="USR2 this long before the limit; must cover one rollout + update + save")

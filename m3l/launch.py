@@ -6,7 +6,7 @@ engines safe for hours-long RL runs:
 
 * **Deterministic run directories.** A job is bound to ``RunConfig.run_dir`` and the training
   function resumes from the newest valid checkpoint there, so a requeued, preempted or
-  double-spawned job (snakemake-executor-plugin-slurm #109) continues instead of restarting.
+  double-spawned job (docs/pitfalls.md#double-spawned-jobs) continues instead of restarting.
 * **One trainer per run directory.** :func:`run_lock` takes an exclusive ``flock`` on
   ``<run_dir>/.train.lock``; a second process for the same run waits briefly and then fails
   instead of appending a second copy of every log row.

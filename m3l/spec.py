@@ -1,9 +1,10 @@
 """Experiment specs: what to run (tasks x methods x seeds) and with which hyper-parameters.
 
-Defaults are the paper's (Table 1) completed by the release's (REFERENCE 2.1). A spec is resolved
-into one :class:`RunConfig` per run; that resolved config is what a run directory is bound to,
-so it holds only what changes training. Evaluation and cluster settings belong in their own
-sub-models of :class:`Spec` (a later ``eval:`` / ``slurm:`` block) and never enter RunConfig.
+Defaults are the paper's (Table 1) completed by the release's
+(docs/fidelity.md#hyper-parameters). A spec is resolved into one :class:`RunConfig` per run; that
+resolved config is what a run directory is bound to, so it holds only what changes training.
+Evaluation and cluster settings belong in their own sub-models of :class:`Spec` (a later
+``eval:`` / ``slurm:`` block) and never enter RunConfig.
 
 Precedence, lowest first: schema defaults < built-in per-task defaults (door's 4800-step rollout,
 hand's n = 16 representation steps) < the spec's ``train``/``model``/``env`` keys it sets

@@ -1,13 +1,14 @@
 """A rollout buffer that stores each frame once.
 
 sb3's DictRolloutBuffer keeps every frame-stacked observation whole: with k = 4 each frame is stored
-four times, taxels in float32, and ``get()`` flattens a second copy of everything (REFERENCE 2.1:
-9.6 GB at the paper's rollout in the release). Consecutive stacks of one env overlap in k-1 frames,
-so this buffer keeps only the newest frame per step (plus the k-1 frames that precede the rollout)
-and rebuilds stacks per minibatch. The rebuilt stacks are bit-identical to what the env emitted,
-so the learning math is unchanged; ``add`` checks that on every step and refuses an env whose
-stacking does not follow the rule (gymnasium FrameStackObservation with ``padding_type="reset"``:
-an episode's first stack is k copies of its first frame).
+four times, taxels in float32, and ``get()`` flattens a second copy of everything (about 9.6 GB
+at the paper's rollout in the release: docs/fidelity.md#rollout-buffer). Consecutive stacks of
+one env overlap in k-1 frames, so this buffer keeps only the newest frame per step (plus the k-1
+frames that precede the rollout) and rebuilds stacks per minibatch. The rebuilt stacks are
+bit-identical to what the env emitted, so the learning math is unchanged; ``add`` checks that on
+every step and refuses an env whose stacking does not follow the rule (gymnasium
+FrameStackObservation with ``padding_type="reset"``: an episode's first stack is k copies of its
+first frame; docs/pitfalls.md#frame-stack-rule).
 """
 
 from __future__ import annotations

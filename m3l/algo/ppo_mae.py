@@ -1,4 +1,4 @@
-"""PPO whose every minibatch also trains the MAE (REFERENCE 2.2).
+"""PPO whose every minibatch also trains the MAE (docs/fidelity.md#update).
 
 ``update="joint"`` (release default, paper eq. 1): L = L_rep + L_PPO on the same minibatch, one
 backward, global-norm clipping over all parameters, one Adam step. The CNNs run once per minibatch
@@ -15,8 +15,9 @@ losses (see :class:`M3LPolicy`). fp32 (``None``) is the default, for fidelity.
 
 ``compile=True`` wraps the encoder, the decoder and the policy's transformer layer(s) in
 ``torch.compile`` in place (state-dict keys unchanged). It is a benchmark switch, not a spec key:
-on a 2-core AVX-512 CPU it gave no gain (0.92x the fp32 eager update, after 200 s of compiling;
-issue 11), so ``benchmarks/update_throughput.py`` keeps measuring it where it might pay.
+where it was measured it paid a long compile for no gain (README, Benchmarks;
+docs/fidelity.md#precision), so ``benchmarks/update_throughput.py`` keeps measuring it where it
+might pay.
 
 ``micro_batch`` splits a minibatch into chunks whose gradients accumulate before the one step.
 Every loss term is a mean over samples with the same element count per sample, so weighting each

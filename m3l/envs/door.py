@@ -1,4 +1,4 @@
-"""Tactile door opening, ``m3l/Door-v0`` (paper section 5.2, REFERENCE 5.2).
+"""Tactile door opening, ``m3l/Door-v0`` (paper section 5.2, docs/fidelity.md#door).
 
 A Panda with a Robotiq 2F-85 gripper holds the handle of robosuite's latched door and must turn the
 handle, then pull the door open. Both fingers carry a tactile pad: a grid of small collision boxes
@@ -14,7 +14,7 @@ Observation (keys selected by ``state_type``)
     scene; robosuite's own offscreen images are vertically flipped and the release flipped them back).
     ``tactile``: float32 (6, 32, 32) = [right finger (shear x, shear y, normal), left finger (same)],
     symlog, each map in its own pad frame (x across the finger, y along it). This is the insertion
-    order (right first); the release's door gave **left first** (REFERENCE 8.19).
+    order (right first); the release's door gave **left first** (docs/fidelity.md#observations).
 
 Action: 6-D delta end-effector pose in [-1, 1] for robosuite's OSC_POSE controller (0.05 m and
 0.5 rad per unit). The gripper command is not exposed: it is held closed (the release's 7th action
@@ -46,13 +46,13 @@ Differences from the release worth knowing
       paper calls the training door fixed. The release's behaviour is the default
       (``randomize_yaw=True``); ``randomize_yaw=False`` fixes it at the middle of that range.
     * Rendering: one 64 x 64 offscreen buffer without multisampling and without floor reflections.
-      On this machine's llvmpipe both dominate frame time (95 ms -> 29 ms per frame) while the
+      On a software rasteriser (llvmpipe) both dominate frame time (README, Benchmarks) while the
       floor's reflectance is 0.01, so the picture barely changes; the image statistics do differ
       slightly from robosuite's default (4x MSAA) images.
     * Pads: 32 x 32 boxes friction 0.9 (the insertion pads) instead of the release's 31 x 31,
       friction 0.7; pad collision boxes sit in hidden geom group 3 and one visual box is drawn.
     * Physics flags are explicit: native CCD and multi-CCD off, so results do not follow MuJoCo's
-      changing defaults (ECOSYSTEM: MuJoCo and the tactile signal).
+      changing defaults (docs/pitfalls.md#mujoco-version-drift).
     * The handle's collision box is rebuilt as a box-shaped mesh in a body welded to the latch
       (same pose, shape, contact parameters and inertia): one contact per pad cell instead of up to
       four, and a cheap mid-phase (``TactileDoor._rebuild_handle_collision``).
@@ -93,7 +93,8 @@ from m3l.envs.common import (
 from m3l.envs.rendering import CameraRenderer
 from m3l.envs.tactile import TouchGridReader, add_pad_grid, add_touch_grid
 
-# The release's fixed arm configuration: the open gripper straddles the handle (REFERENCE 5.2).
+# The release's fixed arm configuration: the open gripper straddles the handle
+# (docs/fidelity.md#door).
 INITIAL_QPOS = (-0.073, 0.016, -0.392, -2.502, 0.240, 2.676, 0.189)
 TRAIN_DOOR_XY = (0.07, 0.00)
 TEST_DOOR_X = (0.06, 0.10)
@@ -230,7 +231,8 @@ class TactileDoor(Door):
         super()._load_model()
         self.robots[0].init_qpos = np.array(INITIAL_QPOS)
         # robosuite overrides door_lock.xml's hinge (damping 1, frictionloss 1) with friction 0 and
-        # damping 0.1; the release commented that override out, and so do we (REFERENCE 5.2).
+        # damping 0.1; the release commented that override out, and so do we
+        # (docs/fidelity.md#door).
         hinge = self.door.worldbody.find(f".//joint[@name='{self.door.hinge_joint}']")
         hinge.set("damping", "1")
         hinge.set("frictionloss", "1")
@@ -258,10 +260,11 @@ class TactileDoor(Door):
         Two changes, neither of which moves the handle or its contact parameters:
         * A child body: MuJoCo's mid-phase then tests the pads' 2 x 1024 boxes against the handle
           alone instead of the latch's four-geom bounding-volume tree (handle, long spindle, bolt),
-          which made collision detection 3-4x dearer whenever the handle was held. The latch's
-          inertia is given explicitly, so geoms carry no mass and the dynamics are unchanged.
+          which made collision detection several times dearer whenever the handle was held. The
+          latch's inertia is given explicitly, so geoms carry no mass and the dynamics are
+          unchanged.
         * A mesh instead of a box primitive: box-box collisions return up to 4 points per pad cell
-          on a flat press (about 4000 contacts and 23 ms per physics substep with 32x32 pads);
+          on a flat press (about 4000 contacts per physics substep with 32x32 pads);
           the convex collider returns one per cell, which is what a taxel grid needs.
         """
         name = self.door.naming_prefix + "handle"
@@ -282,7 +285,7 @@ class TactileDoor(Door):
 
     def _pre_action(self, action: np.ndarray, policy_step: bool = False) -> None:
         # One robot takes the whole action. robosuite's version slices it by ``robot.action_dim``,
-        # which rebuilds the controller's action limits twice per substep (~3 ms per env step).
+        # which rebuilds the controller's action limits twice per substep (README, Benchmarks).
         self.robots[0].control(action, policy_step=policy_step)
 
     def _reset_internal(self) -> None:

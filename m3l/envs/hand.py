@@ -18,7 +18,7 @@ What the edits are, and why:
   on a sensed body (the wrist, forearm and knuckles never touched the block), and the shape and
   dynamics stay gymnasium-robotics'. We tried two richer variants and dropped them: splitting the
   phalanx capsules into co-axial segments (+37% contacts, per-link lit taxels 1.0 -> 1.1) and
-  palmar pads of 3x3 boxes (2.7x the contacts, +1-2 ms of physics per step, lit 1.0 -> 1.5, and
+  palmar pads of 3x3 boxes (2.7x the contacts and dearer physics per step, lit 1.0 -> 1.5, and
   a flat pad puts most contacts in the middle column of a +-90 degree sensor). A rigid phalanx
   touches a rigid block at one or two points, so a 3x3 map lights about one taxel per link; the
   grid tells where on the hand and in which direction, not a pressure distribution.
@@ -26,13 +26,15 @@ What the edits are, and why:
   and is put back with ``mj_forward`` before every frame. As a mocap body it stays where it is put
   at reset, so a frame needs no extra forward pass (``nq`` is 31, not the stock 38).
 * **A cheaper policy image.** One persistent 64x64 renderer (no 480x480 render and resize), the
-  release's free camera. On llvmpipe (this CPU machine's EGL) the frame cost is the hand's
-  triangles: the 18.7k-triangle forearm mesh was half of it and, at 64x64, aliased into speckle,
-  so the policy image draws the forearm's 906-triangle convex hull (the stock collision mesh)
-  instead; ``render()`` keeps the detailed one. Multisampling is off by default (about 3x the
-  frame time on llvmpipe; edges are aliased); ``antialias=True`` restores the stock 4x.
+  release's free camera. On a software rasteriser (Mesa's llvmpipe) the frame cost is the hand's
+  triangles: the 18.7k-triangle forearm mesh was a large share of it and, at 64x64, aliased into
+  speckle, so the policy image draws the forearm's 906-triangle convex hull (the stock collision
+  mesh) instead; ``render()`` keeps the detailed one. Multisampling is off by default (it
+  multiplies the frame time on llvmpipe; edges are aliased); ``antialias=True`` restores the
+  stock 4x.
 * **Physics flags set explicitly** (native CCD off, multi-CCD off, impratio 0.1 as the release) so
-  the contact set does not drift with MuJoCo's changing defaults (ECOSYSTEM).
+  the contact set does not drift with MuJoCo's changing defaults
+  (docs/pitfalls.md#mujoco-version-drift).
 
 The policy sees the goal only through the image (the goal block drawn +0.15 m in x), so the
 observation has no goal vector: ``image`` uint8 (64, 64, 3) and/or ``tactile`` float32 (3, 32, 32).
@@ -68,7 +70,8 @@ from m3l.envs.common import (
 from m3l.envs.rendering import CameraRenderer
 from m3l.envs.tactile import TouchGridReader, add_touch_grid, pack_maps, symlog
 
-# The release's fixed goal: a rotation of about -114.8 degrees about world z (REFERENCE 5.3).
+# The release's fixed goal: a rotation of about -114.8 degrees about world z
+# (docs/fidelity.md#hand).
 GOAL_QUAT = np.array([0.53887393, 0.0, 0.0, -0.84238643])
 ROTATION_THRESHOLD = 0.1  # rad
 SUCCESS_BONUS = 100.0
@@ -114,8 +117,9 @@ def _site_pos(kind: str, z: float) -> tuple[float, float, float]:
 
 
 def _tactile_links() -> dict[str, TactileLink]:
-    """REFERENCE 5.3's 17 sensors and layout: rows distal 8, middle 11, proximal 14; metacarpal
-    and palm below; columns little, ring, middle, fore finger, thumb from left to right."""
+    """The release's 17 sensors and layout (docs/fidelity.md#hand): rows distal 8, middle 11,
+    proximal 14; metacarpal and palm below; columns little, ring, middle, fore finger, thumb from
+    left to right."""
     columns = {"lf": 2, "rf": 8, "mf": 14, "ff": 20, "th": 27}
     rows = {"distal": 8, "middle": 11, "proximal": 14}
     site_z = {
@@ -187,8 +191,9 @@ def build_model(condition: str = "train") -> mujoco.MjModel:
         add_touch_grid(spec, site=site, name=site, size=TOUCH_GRID, fov=TOUCH_FOV)
 
     # The policy's image draws the forearm with its 906-triangle collision hull instead of the
-    # 18.7k-triangle visual mesh: on llvmpipe that mesh alone is half the frame time, and at 64x64
-    # its details only alias into speckle. ``render()`` (figures) still draws the detailed one.
+    # 18.7k-triangle visual mesh: on llvmpipe that mesh alone is a large share of the frame time,
+    # and at 64x64 its details only alias into speckle. ``render()`` (figures) still draws the
+    # detailed one.
     detailed = spec.geom("robot0:V_forearm")
     detailed.group = DETAIL_VIEW_GROUP
     lowpoly = spec.body("robot0:forearm").add_geom(
@@ -219,7 +224,7 @@ def rotation_distance(quat_a: np.ndarray, quat_b: np.ndarray) -> np.ndarray:
     """Angle between orientations, safe for the quaternion double cover (q and -q are equal).
 
     Upstream's 2*arccos(w) reports ~2*pi for two equal orientations written with opposite signs;
-    arccos(2 w^2 - 1) does not (the release's fix, REFERENCE 5.3).
+    arccos(2 w^2 - 1) does not (the release's fix, docs/fidelity.md#hand).
     """
     w = rotations.quat_mul(quat_a, rotations.quat_conjugate(quat_b))[..., 0]
     return np.arccos(np.clip(2.0 * w * w - 1.0, -1.0, 1.0))
@@ -318,9 +323,9 @@ class HandRotateEnv(MujocoHandBlockEnv):
 
         Its GL buffers are sized from the model's offscreen settings when it is created, so these
         are set to the observation size for it alone and put back for the stock 480x480
-        ``render()``, which builds its own context later. Multisampling roughly triples llvmpipe's
-        frame time here, so it is off by default (the image statistics differ: edges are aliased);
-        ``antialias=True`` keeps the stock 4x.
+        ``render()``, which builds its own context later. Multisampling multiplies llvmpipe's
+        frame time (README, Benchmarks), so it is off by default (the image statistics differ:
+        edges are aliased); ``antialias=True`` keeps the stock 4x.
         """
         quality, buffers = self.model.vis.quality, self.model.vis.global_
         stock = (quality.offsamples, buffers.offwidth, buffers.offheight)

@@ -1,4 +1,5 @@
-"""Tactile peg insertion, ``m3l/Insertion-v0`` (paper section 5.1, appendix D; REFERENCE 5.1).
+"""Tactile peg insertion, ``m3l/Insertion-v0`` (paper section 5.1, appendix D;
+docs/fidelity.md#insertion).
 
 A floating Robotiq 2F-85 holds a peg by its handle and must put it into the matching hole.
 Actions are absolute x/y/z targets of the gripper base; the wrist yaw and the grip are fixed.
@@ -60,13 +61,15 @@ CONDITION_PEGS = {
 }
 PAD_RESOLUTIONS = (4, 8, 16, 32)
 
-# REFERENCE 5.1: absolute base targets, metres; z is relative to the base's rest height (0.3 m).
+# Absolute base targets, metres; z is relative to the base's rest height (0.3 m)
+# (docs/fidelity.md#insertion).
 ACTION_RANGES = np.array([[-0.2, 0.2], [-0.2, 0.2], [-0.12, 0.3]])
 SUBSTEPS = 3  # physics steps per action (the release's skip_frame 2): 6 ms
 SUCCESS_DISTANCE = 4e-3
 SUCCESS_REWARD = 1000.0
 START_RANGE = 0.1  # gripper start x, y ~ U[-0.1, 0.1] (the release)
-HOLE_OFFSET_RANGE = (0.0, 0.05)  # hole x, y ~ U[0, 0.05): one-sided, as the release (REFERENCE 8.22)
+# hole x, y ~ U[0, 0.05): one-sided, as the release (docs/fidelity.md#insertion)
+HOLE_OFFSET_RANGE = (0.0, 0.05)
 GRASP_HEIGHT = PEG_HEIGHT + PAD_HEIGHT / 2 + 0.001  # pad centre above the peg bottom
 
 FINGER_CLOSED = 0.8  # the fixed gripping command (the servo is force-limited)

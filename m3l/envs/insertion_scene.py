@@ -2,7 +2,7 @@
 
 All 8 peg sections x 3 handles live in one free body and all 8 holes in one static body; a reset
 switches geoms on and off instead of recompiling, so the model, its data and the renderer are
-built once per env (the release rebuilt all three on every reset, 2-3 s each).
+built once per env (the release rebuilt all three on every reset, most of its reset time).
 
 Geom groups: 0 = peg and hole (drawn and colliding), 1 = visual-only gripper and pad meshes,
 3 = hidden collision geoms (gripper meshes, the pad box grids), 5 = inactive peg/hole geoms.
@@ -43,7 +43,8 @@ PAD_HALF_THICKNESS = 0.003175
 BASE_KP = 100.0  # position servo gain of the base slides (N/m), as the release
 SENSOR_STANDOFF = 0.04  # the touch site sits 4 cm behind the pad face, looking at it
 BASE_HEIGHT = 0.3
-FINGERS = ("right", "left")  # tactile channel order: right finger first (REFERENCE 4)
+# tactile channel order: right finger first (docs/fidelity.md#observations)
+FINGERS = ("right", "left")
 DRIVER_JOINT = "right_outer_knuckle_joint"
 # Each finger joint as a multiple of the driver joint: the closed four-bar linkage.
 LINKAGE = {
@@ -55,7 +56,7 @@ LINKAGE = {
     "left_inner_finger_joint": -1.0,
 }
 LINKAGE_SOLIMP = (0.9999, 0.9999, 0.001, 0.5, 2.0)  # near-rigid linkage: see _couple_linkage
-HANDLE_SIDES = 32  # polygon of the cylindrical handles: 0.08 mm from a true circle, 25% cheaper than 96
+HANDLE_SIDES = 32  # polygon of the cylindrical handles: 0.08 mm from a true circle, cheaper than 96
 
 PEG_RGBA = [0.95, 0.75, 0.1, 1.0]
 HANDLE_RGBA = [0.2, 0.45, 0.8, 1.0]
@@ -275,15 +276,15 @@ def _add_stage(spec: mujoco.MjSpec) -> None:
         name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2.0, 2.0, 0.05], rgba=[0.42, 0.45, 0.5, 1],
         group=GROUP_VISIBLE, contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY,
     )
-    # One directional light without shadows: llvmpipe's shadow passes cost the release 2.6-4.8x
-    # per frame (ECOSYSTEM). Image statistics depend on this choice.
+    # One directional light without shadows: llvmpipe's shadow passes multiplied the release's frame
+    # time (docs/fidelity.md#rendering). Image statistics depend on this choice.
     spec.worldbody.add_light(
         name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[0, -0.2, 1.0],
         dir=[0, 0.2, -0.8], castshadow=False, diffuse=[0.6, 0.6, 0.6],
     )
     spec.visual.global_.offwidth = spec.visual.global_.offheight = 1024  # high-res figures
-    # No multisampling: on llvmpipe 4x MSAA made a 64x64 frame 2.5x slower (11 -> 4.4 ms) for
-    # slightly softer edges. This changes the image statistics against the release.
+    # No multisampling: on llvmpipe 4x MSAA costs a multiple of the frame time (README, Benchmarks)
+    # for slightly softer edges. This changes the image statistics against the release.
     spec.visual.quality.offsamples = 0
     spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
@@ -309,7 +310,8 @@ def build_spec(pad_resolution: int, action_ranges: np.ndarray) -> mujoco.MjSpec:
     spec.option.timestep = 0.002
     spec.option.impratio = 0.1
     # Pin the collision pipeline: MuJoCo 3.3 made native CCD the default and later releases add
-    # multi-CCD; both change contact counts and taxel sums (ECOSYSTEM). The release ran libccd.
+    # multi-CCD; both change contact counts and taxel sums (docs/pitfalls.md#mujoco-version-drift).
+    # The release ran libccd.
     spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
     spec.option.enableflags &= ~int(mujoco.mjtEnableBit.mjENBL_MULTICCD)
     spec.memory = 64 * 1024 * 1024

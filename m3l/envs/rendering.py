@@ -5,8 +5,9 @@ and ``touch_grid`` draws one small box per taxel into every scene it sees: with 
 that is 1,556 of the scene's 1,575 geoms. The boxes sit inside the pads, so no camera pixel shows
 them (``tests/test_rendering.py``: insertion and door frames are bit-identical; the hand loses
 the 0-2 pixels per frame where a fingertip box poked through the skin), but llvmpipe still
-rasterises all of them: 98 of a 64x64 insertion frame's 107 ms at 32x32 pads here
-(``benchmarks/env_throughput.py`` times both renderers in one run).
+rasterises all of them, and at 32x32 pads they are most of a frame's cost
+(``benchmarks/env_throughput.py`` times both renderers in one run; README, Benchmarks;
+docs/pitfalls.md#plugin-drawings-in-scenes).
 Rebuilding the geom list with ``mjv_addGeoms`` alone keeps the camera and lights that
 ``update_scene`` set up and leaves the plugins out.
 """

@@ -14,9 +14,9 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon, box
 
 # Cross-sections in mm, centred on the peg axis. The six training shapes and the rectangle follow
-# the authors' assets (REFERENCE 5.1); the V-shape has no released asset and is our design:
-# a chevron 40 mm wide and 40 mm deep whose two arms are 8.9 mm thick (area 600 mm^2), pointing
-# towards -y, its notch vertex on the peg axis.
+# the authors' assets (docs/fidelity.md#insertion); the V-shape has no released asset and is our
+# design: a chevron 40 mm wide and 40 mm deep whose two arms are 8.9 mm thick (area 600 mm^2),
+# pointing towards -y, its notch vertex on the peg axis.
 PEG_SECTIONS: dict[str, list[tuple[float, float]]] = {
     "square": [(-15, -15), (15, -15), (15, 15), (-15, 15)],
     "triangle": [(-15, -8.66), (15, -8.66), (0, 17.32)],

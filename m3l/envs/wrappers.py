@@ -10,7 +10,7 @@ def frame_stack(env: gym.Env, k: int) -> gym.Env:
     """Stack the last ``k`` observations on a new leading axis of every key, oldest first.
 
     gymnasium's own wrapper handles Dict spaces; ``padding_type="reset"`` fills the stack with
-    copies of the first observation, as the authors' wrapper did (REFERENCE 1.1).
+    copies of the first observation, as the authors' wrapper did (docs/fidelity.md#observations).
     """
     if not isinstance(k, int) or k < 1:
         raise ValueError(f"frame_stack k must be a positive integer, got {k!r}")

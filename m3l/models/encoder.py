@@ -1,4 +1,4 @@
-"""The multimodal encoder shared by the MAE and the policy (REFERENCE 1.1-1.5).
+"""The multimodal encoder shared by the MAE and the policy (docs/fidelity.md#encoder).
 
 Every modality becomes an 8x8 grid of tokens through its own small CNN; all tactile sensors share
 one CNN and are told apart only by their learned modality embedding. Tokens are masked *after* the
@@ -20,7 +20,7 @@ def sincos_2d(grid: int, dim: int) -> torch.Tensor:
     """Fixed 2D sin-cos table (grid*grid, dim), rows of the grid flattened row-major.
 
     First half of the channels encodes the row, second half the column; within each half the
-    channels interleave sin and cos of frequencies 10000^(-2j/(dim/2)) (REFERENCE 1.4).
+    channels interleave sin and cos of frequencies 10000^(-2j/(dim/2)) (docs/fidelity.md#encoder).
     """
     if dim % 4:
         raise ValueError(f"sin-cos embedding needs dim divisible by 4, got {dim}")
@@ -138,11 +138,11 @@ class MultimodalEncoder(nn.Module):
         """Frame-stacked env observations -> normalised channel-stacked inputs per stream.
 
         Images arrive as 0..255 (uint8 storage); taxels as symlog forces, mapped by (x+1)/2 as in
-        the release's loader (REFERENCE 1.1). Channel index = 3 * frame + component.
+        the release's loader (docs/fidelity.md#observations). Channel index = 3 * frame + component.
 
         The inputs are laid out channels-last ((B, H, W, C) in memory, shape (B, C, H, W)): the
         image arrives that way, so the layout costs one copy as before, and oneDNN's convolutions
-        (the backward of the first one above all) run about twice as fast on it. Values are
+        (the backward of the first one above all) run faster on it (README, Benchmarks). Values are
         unchanged; only the order of the convolutions' float sums differs.
         """
         image = obs["image"]

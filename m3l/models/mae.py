@@ -1,4 +1,5 @@
-"""Masked autoencoder over vision and touch tokens (REFERENCE 1.6).
+"""Masked autoencoder over vision and touch tokens (docs/fidelity.md#masking,
+docs/fidelity.md#reconstruction-loss).
 
 The mask is drawn on the CNN features, per sample and per stream, with fixed counts per stream
 (stratified), so every sample keeps a few image tokens and a few tokens of every sensor.
@@ -47,7 +48,7 @@ class MAE(nn.Module):
     """Encoder (shared with the policy) + decoder + pixel/taxel heads.
 
     ``loss_on="all"`` scores every patch as the release's early-conv path does; ``"masked"`` scores
-    only masked patches as in the MAE paper (REFERENCE 8.4).
+    only masked patches as in the MAE paper (docs/fidelity.md#reconstruction-loss).
     """
 
     def __init__(

@@ -1,7 +1,8 @@
 """The PPO policy: MAE encoder without masking -> transformer layer -> mean pool -> MLPs.
 
 The MAE lives inside the features extractor so that ``policy.parameters()`` (and hence sb3's one
-Adam optimizer and its gradient clipping) covers the whole model, as in the release (REFERENCE 1.8).
+Adam optimizer and its gradient clipping) covers the whole model, as in the release
+(docs/fidelity.md#policy).
 """
 
 from __future__ import annotations
