@@ -15,8 +15,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--out", type=Path, default=Path("figures"))
-    parser.add_argument("--pad-resolution", type=int, default=32)
+    parser.add_argument("--out", type=Path, default=Path("figures"),
+                        help="folder for observations.pdf (default: figures)")
+    parser.add_argument("--pad-resolution", type=int, default=32, choices=(8, 32),
+                        help="collision boxes per pad side (the taxel maps are 32x32 either way)")
     args = parser.parse_args(argv)
 
     from m3l.figures.insertion import observations

@@ -57,7 +57,7 @@ from m3l.checkpoint import EXIT_UNUSABLE, CheckpointError, list_checkpoints, loa
 from m3l.config import CONDITIONS, EvalConfig, RunConfig, Spec, SpecError, config_hash
 from m3l.device import DeviceError, describe_device, resolve_device, startup_line
 from m3l.envfactory import get_task, make_env
-from m3l.spec import load_spec, select
+from m3l.spec import add_spec_arguments, load_spec, select
 
 EVAL_FILE, PROVENANCE_FILE = "eval.csv", "eval.json"
 EVAL_PRECISION = "fp32"  # the checkpoints' training precision may differ; the forward here is fp32
@@ -344,20 +344,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m m3l.evaluate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("spec", type=Path)
+    add_spec_arguments(parser)
     parser.add_argument("--run", action="append", metavar="ID", help="task/method/seedK; repeatable")
-    parser.add_argument("--results-root", type=Path, default=Path("results"))
+    parser.add_argument("--results-root", type=Path, default=Path("results"),
+                        help="where run directories live (default: results)")
     add_arguments(parser)
     parser.add_argument("--video", type=int, metavar="N", default=None,
                         help="instead of evaluating, record the first N evaluation episodes of every "
                              "checkpoint and condition as MP4 into RUN_DIR/videos/ (m3l.video)")
-    args = parser.parse_args(argv)
+    args = parser.parse_intermixed_args(argv)
     if args.video is not None and args.video < 1:
         parser.error("--video N needs N >= 1")
     try:
         if not args.spec.is_file():
             raise SpecError(f"spec file {args.spec} does not exist")
-        spec = load_spec(args.spec)
+        spec = load_spec(args.spec, args.overrides)
         runs = select(spec.runs(), args.run)
         if args.video is not None:
             record_videos(spec, runs, args.results_root, args.video)

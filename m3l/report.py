@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING
 
 from m3l.checkpoint import list_checkpoints
 from m3l.config import ENV_FIGURE_NAMES, MAEFigureConfig, ReportConfig, RunConfig, Spec, SpecError  # noqa: F401
-from m3l.spec import load_spec
+from m3l.spec import add_spec_arguments, load_spec
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -234,9 +234,9 @@ def _mae_figure(spec: Spec, results_root: str | Path, out: Path) -> Path:
 
 def report(spec_path: str | Path, results_root: str | Path = "results", out_dir: str | Path | None = None,
            stages: tuple[str, ...] = ("aggregate", "claims", "figures"),
-           only: list[str] | None = None) -> list[Path]:
+           only: list[str] | None = None, overrides: list[str] | None = None) -> list[Path]:
 
-    spec = load_spec(spec_path)
+    spec = load_spec(spec_path, overrides)
     written: list[Path] = []
     if "aggregate" in stages:
         written += aggregate(spec, results_root).values()
@@ -257,18 +257,22 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(prog="python -m m3l.report", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("spec", type=Path)
-    parser.add_argument("--results-root", type=Path, default=Path("results"))
+    add_spec_arguments(parser)
+    parser.add_argument("--results-root", type=Path, default=Path("results"),
+                        help="where run directories live (default: results)")
     parser.add_argument("--figures-dir", type=Path, default=None, help="parent of the experiment's figure folder "
                         "(figures land in DIR/<experiment>/); default: the spec's report.figures_dir")
-    parser.add_argument("--stage", choices=("all", "aggregate", "claims", "figures"), default="all")
-    parser.add_argument("--figure", action="append", metavar="NAME", help="only these figures (repeatable)")
-    args = parser.parse_args(argv)
+    parser.add_argument("--stage", choices=("all", "aggregate", "claims", "figures"), default="all",
+                        help="aggregate: the tidy tables; claims: the paper's claims checked on them; figures: "
+                             "every figure; all (default): the three in that order")
+    parser.add_argument("--figure", action="append", metavar="NAME", choices=[*RESULT_FIGURES, *ENV_FIGURE_NAMES],
+                        help="only these figures (repeatable); one of: " + ", ".join([*RESULT_FIGURES, *ENV_FIGURE_NAMES]))
+    args = parser.parse_intermixed_args(argv)
     stages = ("aggregate", "claims", "figures") if args.stage == "all" else (args.stage,)
     try:
         if not args.spec.is_file():
             raise SpecError(f"spec file {args.spec} does not exist")
-        for path in report(args.spec, args.results_root, args.figures_dir, stages, args.figure):
+        for path in report(args.spec, args.results_root, args.figures_dir, stages, args.figure, args.overrides):
             print(path)
     except (SpecError, ReportError) as err:
         print(f"error: {err}", file=sys.stderr)

@@ -33,7 +33,7 @@ from m3l.evaluate import (
     spec_eval_config,
 )
 from m3l.launch import RunLockedError, add_launcher_arguments, launch, run_lock
-from m3l.spec import RunConfig, SpecError, load_spec, select
+from m3l.spec import RunConfig, SpecError, add_spec_arguments, load_spec, select
 from m3l.train import (
     ConfigMismatchError,
     RunInterrupted,
@@ -46,11 +46,15 @@ from m3l.train import (
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m m3l.run", description=__doc__)
-    parser.add_argument("spec", type=Path)
+    add_spec_arguments(parser)
     parser.add_argument("--run", action="append", metavar="ID", help="task/method/seedK; repeatable")
-    parser.add_argument("--dry-run", action="store_true", help="list the runs and their directories")
-    parser.add_argument("--results-root", type=Path, default=Path("results"))
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="train nothing: list each run, its directory and state (done, partial, todo, stale) "
+                             "on stdout, then the estimated cost (env steps, CPU/GPU-hours, wall time) on stderr")
+    parser.add_argument("--results-root", type=Path, default=Path("results"),
+                        help="where run directories live (default: results)")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bar (the per-rollout progress lines on stderr stay)")
     parser.add_argument("--archive-stale", action="store_true",
                         help="move a run directory bound to another config aside (<dir>.stale-<time>) and "
                              "train afresh, instead of refusing (the Snakefile uses this: its params "
@@ -61,9 +65,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="train (default), eval (evaluate trained runs), or all (train, then eval)")
     parser.add_argument("--skip-evaluated", action="store_true",
                         help="eval: skip runs whose eval.json matches the current config and eval block")
-    args = parser.parse_args(argv)
+    args = parser.parse_intermixed_args(argv)
     try:
-        spec = load_spec(args.spec)
+        spec = load_spec(args.spec, args.overrides)
         runs = select(spec.runs(), args.run)
         overrides = parse_overrides(args.throughput)
     except (SpecError, ValueError) as err:

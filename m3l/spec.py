@@ -25,6 +25,7 @@ blocks) live in :mod:`m3l.config`; this module reads spec files into them.
 
 from __future__ import annotations
 
+import argparse
 import difflib
 import re
 from pathlib import Path
@@ -181,6 +182,17 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
             node = child
         node[path[-1]] = value
     return data
+
+
+OVERRIDES_HELP = ("KEY=VALUE changes to the spec, dotted keys, YAML values, validated like the file "
+                  "(e.g. train.total_steps=1000 seeds=[0] train.device=cpu); recorded in each run's config.yaml")
+
+
+def add_spec_arguments(parser: argparse.ArgumentParser) -> None:
+    """The spec file and its command-line overrides, the same for every command that reads a spec
+    (parse with ``parser.parse_intermixed_args`` so that overrides may follow options)."""
+    parser.add_argument("spec", type=Path, help="the experiment spec (YAML), e.g. experiments/smoke.yaml")
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help=OVERRIDES_HELP)
 
 
 def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:

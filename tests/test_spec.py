@@ -155,3 +155,35 @@ def test_bad_overrides_name_the_field(tmp_path, override, words):
     with pytest.raises(SpecError) as err:
         load_spec(_spec_file(tmp_path), [override])
     assert words in str(err.value)
+
+
+def test_every_command_takes_overrides_and_every_flag_has_help(tmp_path, capsys, monkeypatch):
+    """run --dry-run, evaluate and report read overrides the same way, and errors exit 2."""
+    import argparse
+
+    from m3l import evaluate, report, run
+
+    spec = _spec_file(tmp_path)
+    assert run.main([str(spec), "--dry-run", "train.total_steps=4096", "seeds=[5]",
+                     "--results-root", str(tmp_path / "r")]) == 0
+    out = capsys.readouterr()
+    assert out.out.startswith("insertion/m3l/seed5\t") and "4,096 env steps" in out.err
+    for main in (run.main, evaluate.main, report.main):
+        assert main([str(spec), "train.total_step=1", "--results-root", str(tmp_path / "r")]) == 2
+        assert "did you mean train.total_steps?" in capsys.readouterr().err
+
+    parsers = []
+
+    def grab(self, *args, **kwargs):
+        parsers.append(self)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_intermixed_args", grab)
+    for main in (run.main, evaluate.main, report.main):
+        with pytest.raises(SystemExit):
+            main([])
+    for parser in parsers:
+        undocumented = [a.dest for a in parser._actions if not a.help]
+        assert not undocumented, f"{parser.prog}: {undocumented} have no help text"
+    assert "mae_reconstruction" in parsers[2].format_help() and "inhand_tactile" in parsers[2].format_help()
+    assert "cost" in parsers[0].format_help()
