@@ -14,7 +14,7 @@ before any takes step t + 1) and the median step time is reported (steps/s from 
 time in brackets). "CPU ms" is the median process CPU time per step (all threads, llvmpipe's
 included): it does not grow with other users' load the way wall time does. Actions are small
 random deltas; an episode that ends is reset untimed.
-Targets (issue 3): at least 1.5x the release's 9.9 steps/s vision+touch, and the pads and
+Targets: at least 1.5x the release's 9.9 steps/s vision+touch, and the pads and
 sensors at most 30% over the stock Door's step time. The release's figure was measured for this
 project (not by the authors) on another 2-core VM whose CPU has AVX-512 and AMX; the report names
 this machine's CPU.

@@ -9,7 +9,7 @@ directly with one persistent renderer (multisampling off by default, a low-poly 
 "vision+touch" minus "vision" isolates what the 17 touch sensors cost.
 
 The machine is shared, so the variants are interleaved step by step and the median step time is
-reported (steps/s from the mean step time in brackets). Targets (issue 4): at least 2x the
+reported (steps/s from the mean step time in brackets). Targets: at least 2x the
 release's 26.5 steps/s vision+touch, and at most 30% over the stock env's step time. The
 release's figure was measured for this project (not by the authors) on another 2-core VM whose
 CPU has AVX-512 and AMX; the report names this machine's CPU.

@@ -1,4 +1,5 @@
-"""scripts/feature_probe.py: the state-sensitivity check of issue 10's diagnosis, on a tiny run."""
+"""scripts/feature_probe.py: the state-sensitivity check behind the CPU-scale insertion runs'
+diagnosis (docs/evidence/cpu_insertion/), on a tiny run."""
 
 from __future__ import annotations
 

@@ -22,7 +22,8 @@ from m3l.envs import hand
 from m3l.envs.hand import HandRotateEnv, rotation_distance
 from m3l.envs.tactile import symlog
 
-# REFERENCE 5.3's table, written out independently of the module: (row, col) of each 3x3 map.
+# The release's table (docs/fidelity.md#hand), written out independently of the module: (row, col)
+# of each 3x3 map.
 EXPECTED_LAYOUT = {
     **{f"{f}{p}": (r, c)
        for p, r in (("distal", 8), ("middle", 11), ("proximal", 14))
@@ -338,8 +339,9 @@ def test_policy_image_uses_the_low_poly_forearm_and_render_the_detailed_one(make
 def test_golden_physics_after_reset_seed_0(make_env):
     """Fails loudly when the physics drifts (MuJoCo defaults, collision flags, model edits).
 
-    Recorded with mujoco 3.3.7 and gymnasium-robotics 1.4.2 (ECOSYSTEM: a collision-default change
-    once multiplied the insertion contacts by four with no other symptom).
+    Recorded with mujoco 3.3.7 and gymnasium-robotics 1.4.2 (docs/pitfalls.md#mujoco-version-drift:
+    a collision-default change once multiplied the insertion contacts by four with no other
+    symptom).
     """
     env = make_env(state_type="touch")
     env.reset(seed=0)

@@ -245,13 +245,14 @@ def test_golden_physics_after_reset():
 
 
 # Measured with mujoco 3.3.7, native CCD off, 8x8 pads: update only for an intended physics change.
-# Changed deliberately (issue 12): the finger linkage equalities became near-rigid (solimp 0.9999),
-# so the pads no longer splay by 0.5-1.5 mrad and lie flat on the handle: more pad cells touch
-# (ncon 22 -> 28) and the grip's pressure spreads (tactile sum 8.06 -> 8.64).
-# Changed deliberately again (issue 12): the peg's geoms moved to a jointless child body, so its
-# collision tree is no longer stale after the inertia of the selected peg is set (contacts with
-# the pads, walls and floor were being dropped): tactile sum 8.64 -> 8.68, the peg hangs 0.17 mm
-# lower and 0.7 mm further along x after 10 steps.
+# Changed deliberately (docs/fidelity.md#insertion): the finger linkage equalities became
+# near-rigid (solimp 0.9999), so the pads no longer splay by 0.5-1.5 mrad and lie flat on the
+# handle: more pad cells touch (ncon 22 -> 28) and the grip's pressure spreads (tactile sum
+# 8.06 -> 8.64).
+# Changed deliberately again (docs/pitfalls.md#stale-collision-tree): the peg's geoms moved to a
+# jointless child body, so its collision tree is no longer stale after the inertia of the
+# selected peg is set (contacts with the pads, walls and floor were being dropped): tactile sum
+# 8.64 -> 8.68, the peg hangs 0.17 mm lower and 0.7 mm further along x after 10 steps.
 GOLDEN = {"ncon": 28, "tactile_sum": 8.682216, "peg_pos": [-0.07808830, -0.08147707, 0.11575301]}
 
 

@@ -1,4 +1,5 @@
-"""The insertion pads' taxel maps after reset, 32x32 pads, every handle (issue 12).
+"""The insertion pads' taxel maps after reset, 32x32 pads, every handle
+(docs/fidelity.md#insertion).
 
 The pads must lie flat on the handle: a flat face lights a patch over the whole overlap, a
 cylinder a line along the pad, and both fingers read the same. The overlap is computed from the

@@ -6,8 +6,8 @@ sees: a flipped policy-gradient sign, broken advantages, reward normalisation or
 a policy cut off from its gradient (``test_ppo_mae_learns_insertion`` was checked to fail with
 the sign flipped), or an MAE that does not learn to reconstruct.
 
-Both stop short of what issue 10 asks (80% insertion success; an MAE error at most half the
-per-patch mean's): each section below says what was measured and why.
+Both stop short of the learning goals set for the harness (80% insertion success; an MAE error
+at most half the per-patch mean's): each section below says what was measured and why.
 """
 
 from __future__ import annotations
@@ -40,10 +40,10 @@ from m3l.train import build_model, make_training_env, train_run
 #   - 60-step episodes (paper 300): a straight descent takes ~45 steps.
 #   - lr 3e-3 (paper 1e-4), rollout 240 / batch 60 / 4 epochs, 1 frame, a tiny model: CI budget.
 #
-# What is asserted, and what is not (measured, issue 10): within 2400 env steps the deterministic
+# What is asserted, and what is not (measured): within 2400 env steps the deterministic
 # policy learns the descent (the peg ends on the hole's rim instead of 19 cm above the floor),
 # and that is what a flipped gradient sign, broken advantages, normalisation or action scaling
-# destroy. It does NOT reach the issue's 80% insertion success within a CI budget. Constant
+# destroy. It does NOT reach the goal of 80% insertion success within a CI budget. Constant
 # actions show what success needs here: z at -1 (-0.9 stops 12 mm short) and x, y within
 # +-0.012 of 0 (2-3 mm; the clearance is 1.25 mm). The learned mean action is the same at every
 # step (the tiny encoder's features barely vary), so it is a bias that Adam moves: z has a
@@ -64,7 +64,7 @@ PPO_SETTINGS = {
     "env": {"pad_resolution": 8, "max_episode_steps": 60, "vec_env": "dummy",
             "kwargs": {"pegs": ["square/square30"], "start_range": 0.0, "hole_offset_range": [0.0, 0.0]}},
 }
-EVAL_EPISODES = 20  # as issue 10 asks; with this placement and a deterministic policy they are identical
+EVAL_EPISODES = 20  # the goal's count; with this placement and a deterministic policy: identical
 RIM_HEIGHT = 0.035  # m: peg bottom at most 9 mm above the 26 mm wall top, i.e. down at the hole
 
 
@@ -127,7 +127,7 @@ def test_ppo_mae_learns_insertion(tmp_path):
 # patch's training-set mean (what a model that ignores the visible patches can reach at best).
 #
 # What is asserted: the errors fall by more than an order of magnitude for pixels and for taxels,
-# and the pixels come within 30% of the per-patch mean. What issue 10 asks and this does NOT show
+# and the pixels come within 30% of the per-patch mean. What the goal asks and this does NOT show
 # (measured on this 2-core machine, shared): an error at most half the per-patch mean's. After 600
 # steps the ratios were 1.21 (pixels) and 8.7 (taxels) with a dim-32 decoder, 1.11 and 2.75 after
 # 800 steps of a dim-64/128 one (6 minutes); even a 5-nearest-neighbour predictor that sees

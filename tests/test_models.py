@@ -165,7 +165,7 @@ def test_loss_weights_taxels_by_beta(tiny_model):
     assert loss.item() == pytest.approx((stats["rec_image"] + 10 * stats["rec_tactile"]).item(), rel=1e-5)
 
 
-# --- gradient flow (REFERENCE 1.9) --------------------------------------------------------------
+# --- gradient flow (docs/fidelity.md#gradient-flow) ---------------------------------------------
 
 def grad_groups(policy, loss):
     policy.zero_grad(set_to_none=True)

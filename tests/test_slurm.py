@@ -1,4 +1,4 @@
-"""Issue 7 against a real SLURM (Debian's slurm-wlm), not a mock.
+"""The SLURM launchers against a real SLURM (Debian's slurm-wlm), not a mock.
 
 A private one-node cluster (tests/slurm/: install, configure, start, stop) with this machine's
 CPUs runs, in order:
