@@ -4,12 +4,11 @@
 #
 #   snakemake all --cores 2 --config spec=experiments/smoke.yaml     (scripts/smoke_dag.sh)
 #
-# Figures land under figures/ (report.figures_dir) as for the paper spec; results under
+# Figures land under figures/smoke/ (report.figures_dir/<experiment>); results under
 # results/smoke/ and results/smoke_framestack/.
 # Cost: 30 runs x 64 env steps (+ 2 frame-stack runs), 2 checkpoints each (steps 32 and 64),
 # evaluation 32 runs x 2 checkpoints x 1 episode x 2 conditions = 128 episodes of <= 16 steps.
-# Measured: 9.3 min for the whole DAG (77 jobs, scripts/smoke_dag.sh) on a 2-core machine shared
-# with other jobs (load ~4); most of it is process start-up and env construction, not learning.
+# Most of its time is process start-up and env construction, not learning (README, Benchmarks).
 experiment: smoke
 tasks: [insertion, door, hand]
 methods: [m3l, m3l_vision_policy, sequential, vision_only, end_to_end]
@@ -36,7 +35,7 @@ model:                          # tiny: a smoke test of the code paths, not of l
   net_arch: [16, 16]
 
 env:
-  pad_resolution: 8             # 8x8 pad grids: ~6x faster contacts than 32x32
+  pad_resolution: 8             # 8x8 pad grids: far cheaper contacts than 32x32
   max_episode_steps: 16
   vec_env: dummy                # no subprocesses on 2 shared cores
 
