@@ -21,7 +21,8 @@
 #   preload       a Python file executed before the spec is read (tests: registers fake tasks)
 #   video_episodes  episodes per checkpoint and condition for the videos target (default 1)
 #
-# Reliability (ECOSYSTEM, Snakemake traps):
+# Reliability (docs/pitfalls.md#snakemake-output-deletion,
+# docs/pitfalls.md#snakemake-rerun-triggers):
 # * A train job declares only its run's done.json, which m3l.train writes atomically after the
 #   last checkpoint. Checkpoints and train_log.csv live beside it, undeclared, so Snakemake never
 #   deletes them: an interrupted job leaves no done.json, and rerunning the DAG (with

@@ -1,4 +1,4 @@
-# CPU-scale reproduction of insertion (issue 10): the real task as the paper trains it, at a size
+# CPU-scale reproduction of insertion: the real task as the paper trains it, at a size
 # that one 2-core machine finishes within one working session. Evidence: docs/evidence/cpu_insertion/.
 #
 #   python -m m3l.run experiments/cpu_insertion.yaml --stage all
@@ -13,17 +13,17 @@
 # What differs, and why (every change is a size, none makes the task easier):
 experiment: cpu_insertion
 tasks: [insertion]
-methods: [m3l, vision_only]   # vision_only: the same budget, run after m3l (issue 10)
+methods: [m3l, vision_only]   # vision_only: the same budget, run after m3l
 seeds: [0]
 
 train:
   n_envs: 2                   # paper 8: two envs in one process keep one core free on 2 cores
   rollout: 1024               # paper 32768: 32x shorter so that ~40 updates fit in the budget
   batch_size: 128             # paper 512: keeps 8 minibatches per epoch, as 32768/512 gives 64
-  n_epochs: 4                 # paper 10: measured here, one sample-epoch of the update costs ~1.4x an
-                              # env step (35 vs 25 ms); 4 epochs buy ~2.3x more fresh samples per hour
+  n_epochs: 4                 # paper 10: on a CPU a sample-epoch of the update costs more than
+                              # an env step (README, Benchmarks): fewer epochs, more fresh samples
   learning_rate: 3.0e-4       # paper 1e-4: this budget has ~1.2k Adam steps against the paper's ~59k
-  total_steps: 40960          # paper 3e6: 40 rollouts, what ~90 minutes buy on this machine
+  total_steps: 40960          # paper 3e6: 40 rollouts, one working session on 2 cores
   checkpoint_every: 5120      # paper 1e5: 8 checkpoints, the last 2 are evaluated
   torch_threads: 1            # one core for the learner; the machine has two
   frame_stack: 4
@@ -47,12 +47,12 @@ model:                        # paper: dim 256, depth 4, decoder 256 x 3; ~25x f
 
 env:
   pad_resolution: 8           # paper 32: 8x8 collision boxes per pad (the sensors still give 32x32
-                              # maps), 2.2x cheaper contacts; the grasp and the maps' extent are the same
+                              # maps), cheaper contacts; the grasp and the maps' extent are the same
   vec_env: dummy              # no subprocesses: the update, not the env, dominates
 
 eval:
   checkpoints: 2
-  episodes: 10                # paper 25 x 4 checkpoints; 10 x 2 x 2 conditions fits in ~5 minutes
+  episodes: 10                # paper 25 x 4 checkpoints; 10 x 2 x 2 conditions: a short evaluation
   conditions: [train, test]
   deterministic: true
 

@@ -1,13 +1,14 @@
 # The paper's main grid (Figs. 5 and 6): 3 tasks x 5 methods x 5 seeds = 75 runs.
 #
 # Hyper-parameters are Table 1 of the paper, completed by the authors' release where the paper is
-# silent (REFERENCE 0 and 8.12). They equal the schema defaults of m3l/spec.py and are written out
-# here so that this file alone documents the experiment.
+# silent (docs/fidelity.md#hyper-parameters). They equal the schema defaults of m3l/spec.py and
+# are written out here so that this file alone documents the experiment.
 #
 # Cost: 75 runs x 3e6 env steps = 2.25e8 env steps (+ 15 frame-stack runs, framestack.yaml:
 # 4.5e7); ~30 checkpoints per run (every 1e5 env steps, plus the last); evaluation =
 # 75 runs x 4 checkpoints x 25 episodes x 2 conditions = 15,000 episodes.
-# This needs GPUs (see ECOSYSTEM: ~14 samples/s per update on 2 CPU cores at this model size).
+# This needs GPUs: at this model size a CPU updates only a few samples per second
+# (benchmarks/update_throughput.py; README, Benchmarks).
 experiment: paper
 tasks: [insertion, door, hand]
 methods: [m3l, m3l_vision_policy, sequential, vision_only, end_to_end]
@@ -22,7 +23,7 @@ train:
   mask_ratio: 0.95            # masking ratio
   beta_tactile: 10.0          # beta_T, tactile reconstruction weight
   frame_stack: 4              # "4 frames are used as input to all the baselines"
-  # not in Table 1; the release's values (REFERENCE 8.12)
+  # not in Table 1; the release's values (docs/fidelity.md#hyper-parameters)
   gamma: 0.99
   gae_lambda: 0.95
   clip_range: 0.2

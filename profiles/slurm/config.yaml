@@ -23,8 +23,9 @@ printshellcmds: true
 show-failed-logs: true
 
 # Preempted or node-failed jobs go back into the queue (sbatch --requeue). The requeued train job
-# resumes from its newest checkpoint; plugin #109 once spawned such jobs twice, which the train
-# rule survives (a run-directory lock, and resume-or-skip on start).
+# resumes from its newest checkpoint; the plugin has been seen to spawn such jobs twice, which the
+# train rule survives (a run-directory lock, and resume-or-skip on start:
+# docs/pitfalls.md#double-spawned-jobs).
 slurm-requeue: true
 # The first status check waits this long; later ones back off by 10 s up to 180 s.
 slurm-init-seconds-before-status-checks: 40
@@ -38,8 +39,9 @@ default-resources:
 
 # Per rule (the rules of ./Snakefile: train, evaluate, aggregate, claims, figure).
 # `train` is one run (task x method x seed): the paper's n_envs = 8 env processes + the learner
-# + 1 = 10 CPUs, one GPU for the update, 40 GB host memory (ECOSYSTEM: the paper-size rollout
-# buffer and batch-512 activations need 26-29 GB). `python -m m3l.run SPEC --dry-run` prints the
+# + 1 = 10 CPUs, one GPU for the update, 40 GB host memory (the release's paper-size rollout
+# buffer and batch-512 activations needed 26-29 GB: docs/fidelity.md#rollout-buffer).
+# `python -m m3l.run SPEC --dry-run` prints the
 # estimated hours per run; a job that outlives `runtime` times out, Snakemake's `retries` rerun
 # it, and it resumes from its newest checkpoint (train.checkpoint_every steps back at most).
 set-resources:
