@@ -1,4 +1,4 @@
-# The placement ladder (issue 10): the CPU-scale insertion spec on placements between the CI
+# The placement ladder: the CPU-scale insertion spec on placements between the CI
 # learning test's (hole under the gripper's start) and the paper's, to show where learning stops
 # at CPU scale. EXTRA EVIDENCE ONLY: every rung but `paper` is an easier task than the paper's,
 # and no rung's number is ever the headline (that is experiments/cpu_insertion.yaml).

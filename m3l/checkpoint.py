@@ -3,7 +3,7 @@
 A checkpoint is written to a temp file in the same directory, fsynced, then ``os.replace``d into
 ``step_<N>.pt``: a kill leaves either the old set of files or the new one, never a truncated
 ``step_<N>.pt``. Loading validates format, completeness and the step count, and resumption falls
-back to the previous checkpoint when the newest one is unreadable (ECOSYSTEM: SB3 writes in place).
+back to the previous checkpoint when the newest one is unreadable (docs/pitfalls.md#atomic-writes).
 
 Checkpoints are shared (a cluster's results tree, a colleague's run), and unpickling runs whatever
 a pickle names, so files are read with ``torch.load(weights_only=True)``: tensors, numbers,

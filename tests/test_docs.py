@@ -34,13 +34,9 @@ FORBIDDEN = [
     (re.compile(r"/(?:issues|pull)/\d+"), "a tracker URL"),
 ]
 
-# Files that may not be edited right now (another change is rewriting them) and still carry an
-# old citation: each entry names the file and exactly the fragments of its lines that are let
-# through. Anything else in these files is checked like everywhere else. Remove an entry when
-# its file is cleaned (replace the citation with a docs/ section), until the list is empty.
+# Exceptions, file -> exact line fragments let through (anything else in the file is checked as
+# everywhere else). Empty: keep it so.
 ALLOWED: dict[str, tuple[str, ...]] = {
-    "m3l/checkpoint.py": ("(ECOSYSTEM: SB3 writes in place)",),
-    "experiments/cpu_insertion_ladder.yaml": ("# The placement ladder (issue 10)",),
 }
 
 DOC_LINK = re.compile(r"docs/([\w./-]+?\.md)(?:#([\w-]+))?")
