@@ -32,14 +32,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
 from m3l.checkpoint import latest_valid_checkpoint
-from m3l.config import ModelConfig, RunConfig, SlurmConfig, resolve_stored
+from m3l.config import ModelConfig, RunConfig, SlurmConfig
 from m3l.launch import cpus_for
 from m3l.methods import get_method
-from m3l.spec import diff_configs
-from m3l.train import RECORD_KEYS, is_done
+from m3l.train import is_done, stored_config_differences
 
 
 @dataclass(frozen=True)
@@ -100,21 +97,6 @@ class RunState:
         if self.status == "partial":
             return f"partial ({self.steps}/{self.total} steps)"
         return self.status
-
-
-def stored_config_differences(cfg: RunConfig, run_dir: str | Path) -> list[str]:
-    """Fields where ``run_dir``'s config.yaml differs from ``cfg``, compared exactly as
-    :func:`m3l.train.prepare_run_dir` compares them before it refuses to train (stored config
-    read through today's schema, then :func:`m3l.spec.diff_configs`), but without writing or
-    cleaning anything: a dry run or a report must not touch a directory a trainer may be using.
-    A directory without config.yaml is not bound to any config yet, so nothing differs."""
-    config_file = Path(run_dir) / "config.yaml"
-    if not config_file.is_file():
-        return []
-    stored = yaml.safe_load(config_file.read_text()) or {}
-    for key in RECORD_KEYS:  # what the trainer records about a run, not what defines it
-        stored.pop(key, None)
-    return diff_configs(resolve_stored(stored), cfg.to_dict())
 
 
 def run_state(cfg: RunConfig, run_dir: str | Path, *, count_steps: bool = True) -> RunState:

@@ -152,6 +152,20 @@ def make_training_env(cfg: RunConfig) -> VecNormalize:
 RECORD_KEYS = ("config_hash", "devices_used")
 
 
+def stored_config_differences(cfg: RunConfig, run_dir: str | Path) -> list[str]:
+    """Fields where ``run_dir``'s config.yaml differs from ``cfg`` (stored config read through
+    today's schema, the trainer's records left out). The one comparison behind every refusal:
+    training, evaluation, dry-run and aggregation. Read-only, so that a dry run or a report never
+    touches a directory a trainer may be using; a directory without config.yaml is unbound."""
+    config_file = Path(run_dir) / "config.yaml"
+    if not config_file.is_file():
+        return []
+    stored = yaml.safe_load(config_file.read_text()) or {}
+    for key in RECORD_KEYS:  # what the trainer records about a run, not what defines it
+        stored.pop(key, None)
+    return diff_configs(resolve_stored(stored), cfg.to_dict())
+
+
 def prepare_run_dir(cfg: RunConfig, run_dir: str | Path) -> Path:
     """Bind ``run_dir`` to ``cfg``: write config.yaml on first use, refuse a different config later."""
     run_dir = Path(run_dir)
@@ -159,10 +173,7 @@ def prepare_run_dir(cfg: RunConfig, run_dir: str | Path) -> Path:
     config_file = run_dir / "config.yaml"
     current = {**cfg.to_dict(), "config_hash": cfg.config_hash()}
     if config_file.exists():
-        stored = yaml.safe_load(config_file.read_text()) or {}
-        for key in RECORD_KEYS:
-            stored.pop(key, None)
-        differing = diff_configs(resolve_stored(stored), cfg.to_dict())
+        differing = stored_config_differences(cfg, run_dir)
         if differing:
             raise ConfigMismatchError(
                 f"{run_dir} was created from a different config; differing fields: {', '.join(differing)}. "
