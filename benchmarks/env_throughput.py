@@ -23,6 +23,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 from _common import machine_line
 
+from m3l.measure import env_stepper, run_timed
+
 RELEASE = {"touch": 53.0, "vision_and_touch": 8.0, "reset_s": 2.1}
 TARGET = {"touch": 2.0, "vision_and_touch": 5.0, "reset_s": 0.3}
 
@@ -45,14 +47,9 @@ def bench_insertion(steps: int, resets: int) -> None:
             for k in range(resets):
                 env.reset(seed=100 + k)
             warm = (time.perf_counter() - t) / resets
-            rng = np.random.default_rng(0)
             env.reset(seed=0)
-            t = time.perf_counter()
-            for _ in range(steps):
-                _, _, terminated, _, _ = env.step(rng.uniform(-1, 1, 3))
-                if terminated:
-                    env.reset()
-            rate = steps / (time.perf_counter() - t)
+            # random actions, resets included (m3l.measure: the step rate m3l.calibrate measures)
+            rate = run_timed(env_stepper(env, seed=0), calls=steps, chunks=1).rate
             env.close()
             ratio = rate / RELEASE[state_type]
             goal = f">={TARGET[state_type]:.0f}x" if pads == 32 else "-"

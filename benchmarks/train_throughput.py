@@ -25,6 +25,7 @@ import torch as th
 from _common import RELEASE, machine_line
 from stable_baselines3.common.logger import configure
 
+from m3l.measure import rollout_forward_times
 from m3l.spec import parse_spec
 from m3l.train import build_model, make_training_env
 
@@ -34,25 +35,13 @@ CARRIED = ("_last_obs", "_last_episode_starts", "_last_original_obs")
 
 
 def time_rollout_forward(models: dict, env, repeats: int = 20) -> dict[str, dict[str, float]]:
-    """Median seconds of one policy forward at batch n_envs, sb3's no_grad vs inference mode."""
+    """Median seconds of one rollout step's policy call at batch n_envs, sb3's no_grad vs
+    inference mode (m3l.measure.rollout_forward_times: the same timing as m3l.calibrate's)."""
     obs = env.reset()
-    out: dict[str, dict[str, list[float]]] = {
-        n: {"no_grad": [], "inference_mode": []} for n in models
-    }
-    for name, model in models.items():
-        model.policy.set_training_mode(False)
-        obs_t, _ = model.policy.obs_to_tensor(obs)
-        with th.inference_mode():
-            model.policy(obs_t)  # warm-up (and, when compiled, a compilation for this batch size)
-    for _ in range(repeats):
-        for name, model in models.items():
-            obs_t, _ = model.policy.obs_to_tensor(obs)
-            for mode, ctx in (("no_grad", th.no_grad), ("inference_mode", th.inference_mode)):
-                with ctx():
-                    t = time.perf_counter()
-                    model.policy(obs_t)
-                    out[name][mode].append(time.perf_counter() - t)
-    return {n: {m: statistics.median(v) for m, v in modes.items()} for n, modes in out.items()}
+    device = next(iter(models.values())).device
+    times = rollout_forward_times({n: m.policy for n, m in models.items()}, obs, device,
+                                  modes=("no_grad", "inference_mode"), repeats=repeats)
+    return {n: {m: statistics.median(v) for m, v in modes.items()} for n, modes in times.items()}
 
 
 def main() -> None:

@@ -20,10 +20,11 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import time
 
 import torch as th
 from _common import RELEASE, fill_buffer, machine_line, peak_rss_gb, synthetic_learner
+
+from m3l.measure import time_updates
 
 # name: (bf16, compiled)
 PATHS = {"fp32": (False, False), "bf16": (True, False), "compile": (False, True),
@@ -47,32 +48,19 @@ def main() -> None:
         p.error(f"unknown paths {unknown}; choose from {list(PATHS)}")
     if a.threads:
         th.set_num_threads(a.threads)
-    cuda = a.device.startswith("cuda")
-
-    def sync() -> None:
-        if cuda:
-            th.cuda.synchronize()
-
-    learners, warmup = {}, {}
+    learners = {}
     for name in paths:
         bf16, compiled = PATHS[name]
         learner = synthetic_learner(1, a.batch, a.batch, device=a.device, bf16=bf16,
                                     micro_batch=a.micro_batch, compile=compiled)
         fill_buffer(learner)
-        t = time.perf_counter()
-        learner.train()  # warm-up: allocator, kernels and, when compiled, the compilation itself
-        sync()
-        learners[name], warmup[name] = learner, time.perf_counter() - t
-
-    times: dict[str, list[float]] = {name: [] for name in paths}
-    cpu: dict[str, float] = {name: 0.0 for name in paths}
-    for _ in range(a.repeats):
-        for name, learner in learners.items():
-            c, t = time.process_time(), time.perf_counter()
-            learner.train()
-            sync()
-            times[name].append(time.perf_counter() - t)
-            cpu[name] += (time.process_time() - c) / a.repeats
+        learners[name] = learner
+    # one warm-up each (allocator, kernels and, when compiled, the compilation itself), then in
+    # turns; CUDA events with synchronisation on a GPU (m3l.measure, as m3l.calibrate times them)
+    timing = time_updates(learners, a.device, repeats=a.repeats)
+    times = {name: t.seconds for name, t in timing.items()}
+    cpu = {name: statistics.mean(t.cpu_seconds) for name, t in timing.items()}
+    warmup = {name: t.first_call_s for name, t in timing.items()}
 
     print(machine_line())
     print(f"device={a.device} batch={a.batch} micro_batch={a.micro_batch} "
