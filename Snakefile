@@ -133,7 +133,7 @@ rule train:
         f"{ROOT}/logs/{{run}}/train.log",
     shell:
         "{params.launch} m3l.run {params.spec} --run {params.run_id} --results-root {params.root} "
-        "--no-progress --archive-stale > {log} 2>&1"
+        "--no-progress --archive-stale --yes > {log} 2>&1"  # --yes: the DAG chose where it runs, not the cost guard
 
 
 rule evaluate:

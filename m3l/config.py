@@ -247,6 +247,14 @@ class SlurmConfig(Strict):
     extra: list[str] = Field(default_factory=list, description='sbatch flags, e.g. "--constraint=a100"')
     setup: list[str] = Field(default_factory=list, description="shell lines run before the job")
     env: dict[str, str] = Field(default_factory=dict, description="exported in the job")
+    calibration: str | None = Field(
+        None, description="calibration file of one node of this kind (python -m m3l.calibrate run "
+        "there), which the estimate for this allocation uses; None: the built-in constants")
+
+
+def cpus_for(cfg: RunConfig, slurm: SlurmConfig) -> int:
+    """CPUs of one run's job: ``slurm.cpus_per_task``, else one per env process + learner + slack."""
+    return slurm.cpus_per_task or cfg.train.n_envs + 2
 
 
 # --- the report: block (m3l.report) ---------------------------------------------------------

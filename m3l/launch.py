@@ -29,6 +29,7 @@ import argparse
 import contextlib
 import fcntl
 import inspect
+import math
 import os
 import shutil
 import signal
@@ -40,12 +41,9 @@ from pathlib import Path
 from typing import Any
 
 import m3l.train
-from m3l.config import LoggingConfig, RunConfig, SlurmConfig, Spec
+from m3l import cost
+from m3l.config import LoggingConfig, RunConfig, SlurmConfig, Spec, cpus_for  # noqa: F401 (cpus_for: importable here)
 from m3l.train import is_done
-
-
-def cpus_for(cfg: RunConfig, slurm: SlurmConfig) -> int:
-    return slurm.cpus_per_task or cfg.train.n_envs + 2
 
 
 def parse_extra_flags(flags: Sequence[str]) -> dict[str, Any]:
@@ -282,6 +280,36 @@ def add_launcher_arguments(parser: argparse.ArgumentParser) -> None:
                        help="with --launcher slurm: wait for the jobs and report each run")
 
 
+def allocation_checks(runs: list[RunConfig], slurm: SlurmConfig, results_root: str | Path) -> list[str]:
+    """The estimate for the allocations about to be submitted (``slurm.calibration``'s figures or
+    the built-ins, named), and warnings where it says that the ``slurm:`` block will not hold:
+    more time-outs per run than ``max_requeues`` lets submitit requeue (the run is abandoned
+    part-way), or one iteration longer than ``signal_delay_s`` (the time-limit signal then finds
+    no safe point to checkpoint, and the iterations since the last periodic checkpoint are redone)."""
+    states = {cfg.run_id: cost.run_state(cfg, cfg.run_dir(results_root)) for cfg in runs}
+    try:
+        target = cost.slurm_target(slurm)
+    except ValueError as err:  # an unreadable calibration file: submit anyway, say why no estimate
+        return [f"cost: no estimate: {err}"]
+    est = cost.estimate(runs, target, states=states)
+    lines = cost.format_block(est).splitlines()
+    grace = max(10.0, slurm.signal_delay_s - 30.0)
+    for c in est.todo:
+        allocations = math.ceil(c.wall_h * 60 / slurm.time_min)
+        if allocations - 1 > slurm.max_requeues:
+            lines.append(f"warning: {c.run_id} needs ~{allocations} allocations of slurm.time_min={slurm.time_min} "
+                         f"but slurm.max_requeues={slurm.max_requeues} lets it be requeued only that often: "
+                         "raise slurm.time_min or slurm.max_requeues")
+            break
+    slow = max(est.todo, key=lambda c: c.iteration_s, default=None)
+    if slow is not None and slow.iteration_s > grace:
+        lines.append(f"warning: one iteration of {slow.run_id} takes ~{slow.iteration_s:,.0f} s, more than the "
+                     f"{grace:.0f} s that slurm.signal_delay_s={slurm.signal_delay_s} leaves to reach a checkpoint "
+                     "after the time-limit signal: raise slurm.signal_delay_s, or lower train.checkpoint_every "
+                     "to lose less when the job is requeued from its last periodic checkpoint")
+    return lines
+
+
 def slurm_log_folder(spec: Spec, args: argparse.Namespace) -> Path:
     root = args.slurm_logs or Path(args.results_root) / spec.experiment / "slurm"
     return Path(root).absolute()
@@ -315,6 +343,8 @@ def launch(runs: list[RunConfig], spec: Spec, args: argparse.Namespace,
             print(f"{cfg.run_id}: done, not submitted", file=sys.stderr)
     if not todo:
         return 0
+    for line in allocation_checks(todo, slurm, args.results_root):
+        print(line, file=sys.stderr)
     folder = slurm_log_folder(spec, args)
     groups: dict[tuple, list[RunConfig]] = {}
     for cfg in todo:

@@ -8,11 +8,20 @@ refused before anything is trained.
 ``eval.checkpoints`` checkpoints x ``eval.episodes`` episodes per condition -> ``eval.csv`` and
 ``eval.json`` in each run directory); ``--stage all`` trains, then evaluates.
 
+**Cost guard.** With the local launcher, training starts only after the estimate for this
+machine (:mod:`m3l.cost`: its cores and device, its calibration file if there is one) has been
+printed, and not at all when the training left exceeds ``--max-hours`` (default 24) unless
+``--yes`` is given: a paper-size spec on a laptop would otherwise start a run of weeks without a
+word. The refusal comes within seconds, before any directory is made, and says how to run the
+spec on a cluster instead. ``--dry-run`` prints the estimate for the launcher's target (this
+machine, or the SLURM allocation with ``--launcher slurm``) and the other one where they differ.
+
 Exit status, the same for the same error here and from ``python -m m3l.evaluate``: 0 done; 2 the
-spec or the command is wrong (no such spec, unknown ``--run``, a device this machine lacks); 3 a
-run directory belongs to another config; 4 a run cannot be used as it stands (another trainer
-holds it; it has no, unfinished or unreadable checkpoints: corrupt, legacy, another config);
-130 interrupted (Ctrl-C): the message says from which step a rerun of the same command resumes.
+spec or the command is wrong (no such spec, unknown ``--run``, a device this machine lacks, an
+unreadable calibration file); 3 a run directory belongs to another config; 4 a run cannot be used
+as it stands (another trainer holds it; it has no, unfinished or unreadable checkpoints:
+corrupt, legacy, another config); 5 refused by the cost guard (nothing was created); 130
+interrupted (Ctrl-C): the message says from which step a rerun of the same command resumes.
 """
 
 from __future__ import annotations
@@ -22,7 +31,19 @@ import sys
 import time
 from pathlib import Path
 
-from m3l.cost import add_cost_arguments, format_estimate, parse_overrides, run_state
+from m3l.calibration import CalibrationError
+from m3l.cost import (
+    EXIT_COST,
+    add_cost_arguments,
+    estimate,
+    format_block,
+    format_estimates,
+    guard,
+    local_target,
+    parse_overrides,
+    run_state,
+    slurm_target,
+)
 from m3l.device import DeviceError, resolve_device
 from m3l.evaluate import (
     EXIT_EVAL,
@@ -60,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
                              "train afresh, instead of refusing (the Snakefile uses this: its params "
                              "trigger has already decided that the run must be redone)")
     add_launcher_arguments(parser)
-    add_cost_arguments(parser)
+    add_cost_arguments(parser, guard=True)
     parser.add_argument("--stage", choices=("train", "eval", "all"), default="train",
                         help="train (default), eval (evaluate trained runs), or all (train, then eval)")
     parser.add_argument("--skip-evaluated", action="store_true",
@@ -73,11 +94,18 @@ def main(argv: list[str] | None = None) -> int:
     except (SpecError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    try:
+        local = local_target(spec.slurm, args.calibration_dir, args.calibration)
+        cluster = slurm_target(spec.slurm) if args.dry_run or args.launcher == "slurm" else None
+    except CalibrationError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     if args.dry_run:
         states = {cfg.run_id: run_state(cfg, cfg.run_dir(args.results_root)) for cfg in runs}
         for cfg in runs:
             print(f"{cfg.run_id}\t{cfg.run_dir(args.results_root)}\t{states[cfg.run_id]}")
-        print(format_estimate(runs, spec.slurm, overrides, states=states), file=sys.stderr)
+        primary, other = (cluster, local) if args.launcher == "slurm" else (local, cluster)
+        print(format_estimates(runs, primary, other, overrides, states), file=sys.stderr)
         return 0
     try:  # a device that is not here: refused before a run directory is made or a run started
         if args.stage != "eval" and args.launcher != "slurm":  # SLURM jobs check on their node
@@ -91,6 +119,16 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.stage == "eval":
         return _evaluate(spec, runs, args)
+    if args.launcher != "slurm":  # the cost guard: before any directory is made
+        states = {cfg.run_id: run_state(cfg, cfg.run_dir(args.results_root)) for cfg in runs}
+        here = estimate(runs, local, overrides, states=states)
+        print(format_block(here), file=sys.stderr)
+        refusal = guard(here, args.max_hours, args.yes, str(args.spec))
+        if refusal:
+            print(refusal, file=sys.stderr)
+            return EXIT_COST
+        if here.total_wall_h > args.max_hours:
+            print(f"cost: over --max-hours {args.max_hours:g}; starting anyway (--yes)", file=sys.stderr)
     try:  # refuse every mismatching directory before spending hours on the first runs
         for cfg in runs:
             run_dir = cfg.run_dir(args.results_root)
