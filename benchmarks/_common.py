@@ -26,7 +26,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from m3l.algo import PPOMAE
 from m3l.calibration import cpu_info
-from m3l.measure import fill_buffer, learner_for, peak_rss_gb, stacked_spaces  # noqa: F401 (re-exported)
+from m3l.measure import fill_buffer, learner_for, peak_rss_gb, stacked_spaces
 from m3l.spec import ModelConfig, parse_spec
 
 PAPER_MODEL = ModelConfig().model_dump()

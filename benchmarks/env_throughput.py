@@ -49,7 +49,7 @@ def bench_insertion(steps: int, resets: int) -> None:
             warm = (time.perf_counter() - t) / resets
             env.reset(seed=0)
             # random actions, resets included (m3l.measure: the step rate m3l.calibrate measures)
-            rate = run_timed(env_stepper(env, seed=0), calls=steps, chunks=1).rate
+            rate = run_timed(env_stepper(env, seed=0), units=steps, chunks=1).rate
             env.close()
             ratio = rate / RELEASE[state_type]
             goal = f">={TARGET[state_type]:.0f}x" if pads == 32 else "-"

@@ -107,7 +107,7 @@ def fingerprint(machine: dict[str, Any]) -> str:
     field is (another torch build, another GPU, another cpuset size)."""
     fields = {k: machine.get(k) for k in FINGERPRINT_FIELDS}
     digest = hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:8]
-    cpu = _slug(re.sub(r"\((R|TM)\)|CPU|Processor|@", " ", str(fields["cpu_model"]), flags=re.I))[:28]
+    cpu = _slug(re.sub(r"\((R|TM)\)|CPU|Processor|@", " ", str(fields["cpu_model"]), flags=re.IGNORECASE))[:28]
     gpu = _slug(str(fields["gpu"]).replace("NVIDIA", ""))[:20] if fields["gpu"] else "nogpu"
     return f"{cpu or 'cpu'}-{fields['cores']}c-{gpu}-{digest}"
 
@@ -298,8 +298,8 @@ def for_this_machine(directory: str | Path = DEFAULT_DIR,
     if path.is_file():
         cal = Calibration.load(path)
         return cal, [f"calibration {path} (this machine, updated {cal.updated or '?'})"]
-    notes = [f"no calibration for this machine in {directory}/ (fingerprint {fingerprint(machine)}): "
-             f"built-in constants; run python -m m3l.calibrate SPEC here to measure them"]
+    notes = [(f"no calibration for this machine in {directory}/ (fingerprint {fingerprint(machine)}): "
+              "built-in constants; run python -m m3l.calibrate SPEC here to measure them")]
     for other in sorted(Path(directory).glob("*.json")) if Path(directory).is_dir() else []:
         try:
             foreign = Calibration.load(other)

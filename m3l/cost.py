@@ -224,8 +224,8 @@ def slurm_target(slurm: SlurmConfig) -> Target:
     """One allocation of ``slurm``: its ``calibration`` file (a node of that kind), else built-ins."""
     if not slurm.calibration:
         return Target("slurm", slurm, slurm.gpus, notes=(
-            "no slurm.calibration: built-in constants; calibrate one node of this kind "
-            "(python -m m3l.calibrate SPEC --device cuda inside an allocation) and set slurm.calibration",))
+            ("no slurm.calibration: built-in constants; calibrate one node of this kind "
+             "(python -m m3l.calibrate SPEC --device cuda inside an allocation) and set slurm.calibration"),))
     cal, notes = cal_mod.named(slurm.calibration)
     notes = list(notes)
     if slurm.gpus and not cal.machine.get("gpu"):

@@ -42,7 +42,7 @@ from typing import Any
 
 import m3l.train
 from m3l import cost
-from m3l.config import LoggingConfig, RunConfig, SlurmConfig, Spec, cpus_for  # noqa: F401 (cpus_for: importable here)
+from m3l.config import LoggingConfig, RunConfig, SlurmConfig, Spec, cpus_for
 from m3l.train import is_done
 
 

@@ -28,7 +28,7 @@ import statistics
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Self
 
 import gymnasium as gym
 import numpy as np
@@ -43,6 +43,7 @@ from m3l.config import RunConfig
 from m3l.envfactory import get_task
 from m3l.envs.common import observation_space
 from m3l.methods import get_method
+from m3l.train import build_model
 
 # --- timers ----------------------------------------------------------------------------------------
 
@@ -56,11 +57,11 @@ class WallTimer:
         self.seconds = math.nan
         self.wall_seconds = math.nan
 
-    def __enter__(self) -> WallTimer:
+    def __enter__(self) -> Self:
         self._t0 = time.perf_counter()
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.seconds = self.wall_seconds = time.perf_counter() - self._t0
 
 
@@ -83,14 +84,14 @@ class CudaTimer:
         self.seconds = math.nan
         self.wall_seconds = math.nan
 
-    def __enter__(self) -> CudaTimer:
+    def __enter__(self) -> Self:
         self._synchronize()
         self._start, self._end = self._event(), self._event()
         self._t0 = time.perf_counter()
         self._start.record()
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, *exc: object) -> None:
         self._end.record()
         self._synchronize()
         self.wall_seconds = time.perf_counter() - self._t0
@@ -113,13 +114,13 @@ class PeakMemory:
         self.device = th.device(device)
         self.gb: float | None = None
 
-    def __enter__(self) -> PeakMemory:
+    def __enter__(self) -> Self:
         if self.device.type == "cuda":
             th.cuda.synchronize(self.device)
             th.cuda.reset_peak_memory_stats(self.device)
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, *exc: object) -> None:
         if self.device.type == "cuda":
             th.cuda.synchronize(self.device)
             self.gb = th.cuda.max_memory_allocated(self.device) / 1e9
@@ -153,15 +154,15 @@ class Rates:
         return max(self.chunk_rates)
 
 
-def run_timed(step: Callable[[], int], *, seconds: float | None = None, calls: int | None = None,
+def run_timed(step: Callable[[], int], *, seconds: float | None = None, units: int | None = None,
               chunks: int = 5) -> Rates:
-    """Call ``step`` (which returns the units it did, e.g. env steps) in ``chunks`` chunks, for
-    ``calls`` calls in all or for about ``seconds``; every chunk makes at least one call, so a
+    """Call ``step`` (which returns the units it did, e.g. env steps) in ``chunks`` chunks, until
+    ``units`` units in all or for about ``seconds``; every chunk makes at least one call, so a
     step slower than a chunk still yields a rate."""
-    if (seconds is None) == (calls is None):
-        raise ValueError("give seconds or calls")
-    rates, units, spent = [], 0, 0.0
-    per_chunk = None if calls is None else max(calls // chunks, 1)
+    if (seconds is None) == (units is None):
+        raise ValueError("give seconds or units")
+    rates, total, spent = [], 0, 0.0
+    per_chunk = None if units is None else max(units // chunks, 1)
     for _ in range(chunks):
         done, t0 = 0, time.perf_counter()
         while True:
@@ -172,8 +173,8 @@ def run_timed(step: Callable[[], int], *, seconds: float | None = None, calls: i
             if seconds is not None and elapsed >= seconds / chunks:
                 break
         rates.append(done / elapsed)
-        units, spent = units + done, spent + elapsed
-    return Rates(rates, units, spent)
+        total, spent = total + done, spent + elapsed
+    return Rates(rates, total, spent)
 
 
 def env_stepper(env: gym.Env, seed: int = 0) -> Callable[[], int]:
@@ -239,8 +240,6 @@ def learner_for(cfg: RunConfig, device: th.device | str, *, amp: str | None = No
                 rollout: int | None = None, n_envs: int = 1, n_epochs: int = 1) -> PPOMAE:
     """The learner ``m3l.train.build_model`` makes for ``cfg``, with a rollout of ``rollout``
     samples over ``n_envs`` envs (default: one minibatch, so that ``train()`` is one update)."""
-    from m3l.train import build_model  # noqa: PLC0415 (train imports the envs' processes' code)
-
     t = cfg.train
     rollout = rollout or t.batch_size
     train = t.model_copy(update={"rollout": rollout, "n_envs": n_envs, "n_epochs": n_epochs,
