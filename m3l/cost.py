@@ -407,8 +407,10 @@ def format_block(est: Estimate) -> str:
     if target.kind == "slurm" and todo and slurm.time_min < est.longest_h * 60:
         lines.append(f"cost: each run needs ~{int(est.longest_h * 60 / slurm.time_min) + 1} allocations of "
                      f"slurm.time_min={slurm.time_min}; it checkpoints and requeues between them")
-    if todo and not any(c.startup_h for c in todo) and target.calibration is None:
-        lines.append("cost: start-up (imports, env processes, learner) not counted: no calibration")
+    if todo and not any(c.startup_h for c in todo):
+        why = ("no calibration" if target.calibration is None else
+               "the calibration lacks python_start, or these runs' scaling or update")
+        lines.append(f"cost: start-up (imports, env processes, learner) not counted: {why}")
     lines += [f"cost: {note}" for note in target.notes]
     sources: dict[tuple[str, str], Source] = {}
     for c in todo:
