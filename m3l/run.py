@@ -71,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--run", action="append", metavar="ID", help="task/method/seedK; repeatable")
     parser.add_argument("--dry-run", action="store_true",
                         help="train nothing: list each run, its directory and state (done, partial, todo, stale) "
-                             "on stdout, then the estimated cost (env steps, CPU/GPU-hours, wall time) on stderr")
+                             "on stdout, then the estimated cost (env steps, CPU/GPU-hours, wall time) on stderr, "
+                             "for this machine and for the SLURM allocation, each naming its calibration file")
     parser.add_argument("--results-root", type=Path, default=Path("results"),
                         help="where run directories live (default: results)")
     parser.add_argument("--no-progress", action="store_true",
