@@ -3,3 +3,5 @@
 cpu_insertion/insertion_m3l_seed0: "returns rise but nothing inserts: an open-loop aim, the features vary by 1e-4 across states (feature_probe.txt)"
 cpu_insertion/insertion_vision_only_seed0: "the same budget without touch: the same blind features, the same 0%"
 cpu_insertion/run1_12k_std1/insertion_m3l_seed0: "the release's std 1 at 12k steps: exploration noise alone is not what limits it"
+cpu_hand/hand_m3l_seed0: "returns rise (-130 -> -69, best +9) but the features barely grow (5e-3): open-loop, no evaluation success"
+cpu_hand/hand_vision_only_seed0: "the first hand successes of this harness, same budget as M3L: its features grew 28x and its actions began to follow the state"
