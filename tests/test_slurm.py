@@ -208,7 +208,9 @@ def test_snakemake_profile_runs_a_dag_to_a_figure(cluster, tmp_path):
 
 # --- 3. requeue: resume from the checkpoint, step count continues, nothing duplicated ---------------------
 
-REQUEUE_TRAIN = {**SMOKE_TRAIN, "total_steps": 1024, "checkpoint_every": 128}
+# Long enough to be still running after the first requeue's resume on a loaded machine (polling
+# the job's log and state takes seconds there), so that the second requeue finds it running.
+REQUEUE_TRAIN = {**SMOKE_TRAIN, "total_steps": 2048, "checkpoint_every": 128}
 
 
 def test_requeued_training_job_resumes_from_its_checkpoint(cluster, tmp_path):

@@ -339,13 +339,16 @@ def test_ctrl_c_says_where_a_rerun_resumes_and_leaves_nothing_half_written(tmp_p
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     deadline = time.time() + 60
-    while not list_checkpoints(run_dir) and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.1)
-    assert proc.poll() is None and list_checkpoints(run_dir), "no checkpoint, or finished before the Ctrl-C"
     if Path("/proc/self/status").exists():  # Linux: only the trainer may take the Ctrl-C
-        helpers = _descendants(proc.pid)
+        # checked while the first rollouts run, so that the Ctrl-C below can follow the first
+        # checkpoint at once (a /proc scan takes seconds on a loaded machine; the run would end)
+        while len(helpers := _descendants(proc.pid)) < 3 and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.1)
         assert len(helpers) >= 2  # the env workers (and multiprocessing's forkserver and resource tracker)
         assert all(_sigint_blocked_or_ignored(pid) for pid in helpers), helpers
+    while not list_checkpoints(run_dir) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert proc.poll() is None and list_checkpoints(run_dir), "no checkpoint, or finished before the Ctrl-C"
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-3000:]
