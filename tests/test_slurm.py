@@ -252,15 +252,16 @@ def test_requeued_training_job_resumes_from_its_checkpoint(cluster, tmp_path):
     assert starts() == ["0", "1", "2"], log[-3000:]
     assert "SIGUSR2" in log, log[-3000:]  # submitit (or the trainer) saw the signal
     done = json.loads((run_dir / "done.json").read_text())
-    assert done["env_steps"] == 1024
+    total, every = REQUEUE_TRAIN["total_steps"], REQUEUE_TRAIN["checkpoint_every"]
+    assert done["env_steps"] == total
     assert done["resumed_from"] is not None
     assert int(re.search(r"step_(\d+)", done["resumed_from"]).group(1)) >= second
     # The step count continued: every iteration logged exactly once, none from the killed tails.
-    assert log_steps(run_dir) == list(range(64, 1025, 64))
+    assert log_steps(run_dir) == list(range(64, total + 1, 64))
     # Checkpoints: each step once; the first one was never rewritten (no restart from zero).
     steps = ckpts()
-    assert steps == sorted(set(steps)) and steps[-1] == 1024
-    assert set(range(128, 1025, 128)) <= set(steps)
+    assert steps == sorted(set(steps)) and steps[-1] == total
+    assert set(range(every, total + 1, every)) <= set(steps)
     assert all(s % 64 == 0 for s in steps)  # a signal checkpoint lands on an iteration boundary
     assert (run_dir / "checkpoints" / f"step_{first}.pt").stat().st_mtime_ns == first_mtime
     # Where the trainer takes the signal itself, it checkpointed where it stopped: the third start
