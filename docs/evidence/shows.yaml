@@ -5,3 +5,6 @@ cpu_insertion/insertion_vision_only_seed0: "the same budget without touch: the s
 cpu_insertion/run1_12k_std1/insertion_m3l_seed0: "the release's std 1 at 12k steps: exploration noise alone is not what limits it"
 cpu_hand/hand_m3l_seed0: "returns rise (-130 -> -69, best +9) but the features barely grow (5e-3): open-loop, no evaluation success"
 cpu_hand/hand_vision_only_seed0: "the first hand successes of this harness, same budget as M3L: its features grew 28x and its actions began to follow the state"
+cpu_insertion_ladder/insertion_m3l_under_start_seed0: "EXTRA, easier than the paper's task (hole under the start): the descent is being learned, nothing inserts yet"
+cpu_insertion_ladder/insertion_m3l_near_seed0: "EXTRA, easier than the paper's task (5 mm of hole noise): as under_start"
+cpu_insertion_ladder/insertion_m3l_near_separate_seed0: "EXTRA, easier task; the hand's n = 16 MAE schedule: reconstruction 2.3x lower, critic explained variance 0.036 (60x), no insertion yet"
