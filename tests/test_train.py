@@ -336,8 +336,10 @@ def test_ctrl_c_says_where_a_rerun_resumes_and_leaves_nothing_half_written(tmp_p
     root = tmp_path / "results"
     cmd = [sys.executable, str(HERE / "run_with_fakes.py"), str(spec), "--results-root", str(root)]
     run_dir = root / "smoke" / "fake" / "m3l" / "seed0"
+    # A terminal's process takes SIGINT; a test run from a background job (`cmd &` in a script)
+    # inherits it ignored, and Python then never raises KeyboardInterrupt: give the child the default.
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 60
     if Path("/proc/self/status").exists():  # Linux: only the trainer may take the Ctrl-C
         # checked while the first rollouts run, so that the Ctrl-C below can follow the first
