@@ -1,4 +1,4 @@
-# CPU-scale reproduction of insertion (issue 10): the real task as the paper trains it, at a size
+# CPU-scale reproduction of insertion: the real task as the paper trains it, at a size
 # that one 2-core machine finishes within one working session. Evidence: docs/evidence/cpu_insertion/.
 #
 #   python -m m3l.run experiments/cpu_insertion.yaml --stage all
@@ -13,7 +13,7 @@
 # What differs, and why (every change is a size, none makes the task easier):
 experiment: cpu_insertion
 tasks: [insertion]
-methods: [m3l, vision_only]   # vision_only: the same budget, run after m3l (issue 10)
+methods: [m3l, vision_only]   # vision_only: the same budget, run after m3l
 seeds: [0]
 
 train:
