@@ -40,6 +40,6 @@ source scripts/_python.sh
 
 if [ "${1:-}" != "--install-only" ]; then
   # The main job at its smallest default: the smoke reproduction, every task x method through
-  # train -> evaluate -> aggregate -> figures (about 10 minutes on 2 cores).
+  # train -> evaluate -> aggregate -> figures (4-10 minutes on 2 cores).
   bash scripts/smoke_dag.sh
 fi
