@@ -1,3 +1,4 @@
+import importlib.util
 import os
 import subprocess
 import sys
@@ -39,3 +40,12 @@ def slurm_packages() -> None:
     if inst.returncode == 3:
         pytest.skip(f"SLURM daemons cannot run here: {inst.stderr.strip()}")
     assert inst.returncode == 0, f"installing slurm-wlm/munge failed:\n{inst.stderr[-3000:]}"
+
+
+def load_script(name: str):
+    """scripts/<name>.py imported as a module: the scripts are files, not package modules."""
+    path = Path(__file__).parent.parent / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

@@ -2,24 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import yaml
-
-SCRIPT = Path(__file__).parent.parent / "scripts" / "evidence_table.py"
-
-
-def load_script():
-    spec = importlib.util.spec_from_file_location("evidence_table", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from conftest import load_script
 
 
 def test_committed_table_is_up_to_date():
-    assert load_script().main(["--check"]) == 0, "run python scripts/evidence_table.py and commit README.md"
+    assert load_script("evidence_table").main(["--check"]) == 0, \
+        "run python scripts/evidence_table.py and commit README.md"
 
 
 def test_table_rows_come_from_the_files(tmp_path):
@@ -33,7 +24,7 @@ def test_table_rows_come_from_the_files(tmp_path):
     (run / "eval.csv").write_text("condition,success,return\n" + "train,True,300\ntrain,False,10\n"
                                   "test,False,5\ntest,False,7\n")
     (tmp_path / "shows.yaml").write_text("exp/door_m3l_seed0: it opens the door\n")
-    table = load_script().table(tmp_path, tmp_path / "shows.yaml")
+    table = load_script("evidence_table").table(tmp_path, tmp_path / "shows.yaml")
     line = table.splitlines()[2]
     cells = [c.strip() for c in line.strip("|").split("|")]
     assert cells[1:] == ["door", "m3l", "2,400", "dim 64, depth 2", "2-core Test CPU (AMX)", "5 -> 7.5", "25%",

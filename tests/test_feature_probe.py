@@ -3,32 +3,21 @@ diagnosis (docs/evidence/cpu_insertion/), on a tiny run."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 import yaml
+from conftest import load_script
 from test_train import write_spec
 
 from m3l.checkpoint import list_checkpoints
 from m3l.spec import parse_spec
 from m3l.train import train_run
 
-SCRIPT = Path(__file__).parent.parent / "scripts" / "feature_probe.py"
-
-
-def load_script():
-    spec = importlib.util.spec_from_file_location("feature_probe", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
 
 def test_probe_reports_every_checkpoint_end(tmp_path, capsys):
     cfg = parse_spec(yaml.safe_load(write_spec(tmp_path / "spec.yaml", train={"total_steps": 256}).read_text())).runs()[0]
     train_run(cfg, tmp_path / "run", progress=False)
-    probe = load_script()
+    probe = load_script("feature_probe")
     result = probe.probe(list_checkpoints(tmp_path / "run")[-1], episodes=1, steps=6)
     assert result["states"] == 6
     assert result["feature_variation"] > 0  # the fake env's observations change every step
@@ -40,12 +29,12 @@ def test_probe_reports_every_checkpoint_end(tmp_path, capsys):
 
 def test_probe_without_checkpoints_says_what_to_do(tmp_path):
     with pytest.raises(SystemExit, match="train the run first"):
-        load_script().main([str(tmp_path)])
+        load_script("feature_probe").main([str(tmp_path)])
 
 
 def test_ridge_probe_tells_a_carried_state_from_none():
     """R^2 near 1 when the state is a tiny linear direction of the features, near 0 when absent."""
-    ridge_r2 = load_script().ridge_r2
+    ridge_r2 = load_script("feature_probe").ridge_r2
     rng = np.random.default_rng(0)
     state = rng.normal(size=(400, 2))
     noise = rng.normal(size=(400, 16))
