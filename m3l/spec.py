@@ -169,7 +169,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
     """The spec's mapping with command-line overrides set on top (last one wins), before the
     schema validates it: an override is checked exactly as the same key in the file would be."""
-    data = _merge({}, data)
+    data = dict(data)  # each mapping on an override's path is copied below; the caller's stays intact
     for text in overrides:
         path, value = parse_override(text)
         node = data
