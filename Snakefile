@@ -23,7 +23,7 @@
 #
 # Reliability (docs/pitfalls.md#snakemake-output-deletion,
 # docs/pitfalls.md#snakemake-rerun-triggers):
-# * A train job declares only its run's done.json, which m3l.train writes atomically after the
+# * A train job declares only its run's done.json, which m3l.runs.train writes atomically after the
 #   last checkpoint. Checkpoints and train_log.csv live beside it, undeclared, so Snakemake never
 #   deletes them: an interrupted job leaves no done.json, and rerunning the DAG (with
 #   --rerun-incomplete on clusters) resumes from the newest valid checkpoint.
@@ -42,9 +42,9 @@ from pathlib import Path
 if config.get("preload"):
     runpy.run_path(config["preload"])
 
-from m3l import report as rp
-from m3l.evaluate import spec_eval_config
-from m3l.spec import load_spec
+from m3l.figures import report as rp
+from m3l.evaluation.evaluate import spec_eval_config
+from m3l.spec.load import load_spec
 
 
 def _spec_path(value):
@@ -62,7 +62,7 @@ LAUNCH = config.get("launcher", f"{sys.executable} -m")
 VIDEO_EPISODES = int(config.get("video_episodes", 1))
 SPEC = load_spec(SPEC_PATH)
 FIG_PARENT = str(config.get("figures_dir") or rp.report_config(SPEC).figures_dir).rstrip("/")
-FIG = str(rp.figures_dir(SPEC, FIG_PARENT))  # <parent>/<experiment>, as m3l.report writes it
+FIG = str(rp.figures_dir(SPEC, FIG_PARENT))  # <parent>/<experiment>, as m3l.figures.report writes it
 MAIN = SPEC.experiment
 
 FS_PATH = rp.frame_stack_spec_path(SPEC, SPEC_PATH)
@@ -201,7 +201,7 @@ rule figure:
         "--results-root {params.root} --figures-dir {params.fig}"
 
 
-# Not part of `all`: MP4s of the evaluated checkpoints of every run of the main spec (m3l.video),
+# Not part of `all`: MP4s of the evaluated checkpoints of every run of the main spec (m3l.evaluation.video),
 # videos/index.csv last; rerun when the run's config or the eval block changes.
 rule videos:
     input:

@@ -2,7 +2,7 @@
 the CPU that every figure is printed with.
 
 The measuring code itself (timers, rates, the learner of a run config, update and rollout-forward
-timing) lives in :mod:`m3l.measure`, which ``python -m m3l.calibrate`` uses too, so that a
+timing) lives in :mod:`m3l.runs.measure`, which ``python -m m3l.calibrate`` uses too, so that a
 benchmark's figure and a calibration's constant are timed the same way. The learner is the real
 PPOMAE (real buffer, real ``train()``); only the rollout is synthetic, so the update and memory
 figures are those of training itself.
@@ -25,9 +25,9 @@ from gymnasium import spaces
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from m3l.algo import PPOMAE
-from m3l.calibration import cpu_info
-from m3l.measure import fill_buffer, learner_for, peak_rss_gb, stacked_spaces
-from m3l.spec import ModelConfig, parse_spec
+from m3l.runs.calibration import cpu_info
+from m3l.runs.measure import fill_buffer, learner_for, peak_rss_gb, stacked_spaces
+from m3l.spec.load import ModelConfig, parse_spec
 
 PAPER_MODEL = ModelConfig().model_dump()
 RELEASE = {  # the release, measured for this project on another 2-core VM (AVX-512, AMX CPU)
@@ -72,7 +72,7 @@ def synthetic_learner(
     bf16: bool = False, micro_batch: int | None = None, tactile_dtype: str = "float32",
     n_epochs: int = 1, compile: bool = False,
 ) -> PPOMAE:
-    """The training learner of :func:`paper_config` (``m3l.measure.learner_for``), without envs."""
+    """The training learner of :func:`paper_config` (``m3l.runs.measure.learner_for``), without envs."""
     cfg = paper_config(n_envs=n_envs, rollout=rollout, batch=batch, model=model, micro_batch=micro_batch,
                        tactile_dtype=tactile_dtype, n_epochs=n_epochs, bf16=bf16)
     learner = learner_for(cfg, device, rollout=rollout, n_envs=n_envs, n_epochs=n_epochs)

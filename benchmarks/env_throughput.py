@@ -23,7 +23,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 from _common import machine_line
 
-from m3l.measure import env_stepper, run_timed
+from m3l.runs.measure import env_stepper, run_timed
 
 RELEASE = {"touch": 53.0, "vision_and_touch": 8.0, "reset_s": 2.1}
 TARGET = {"touch": 2.0, "vision_and_touch": 5.0, "reset_s": 0.3}
@@ -48,7 +48,7 @@ def bench_insertion(steps: int, resets: int) -> None:
                 env.reset(seed=100 + k)
             warm = (time.perf_counter() - t) / resets
             env.reset(seed=0)
-            # random actions, resets included (m3l.measure: the step rate m3l.calibrate measures)
+            # random actions, resets included (m3l.runs.measure: the step rate m3l.calibrate measures)
             rate = run_timed(env_stepper(env, seed=0), units=steps, chunks=1).rate
             env.close()
             ratio = rate / RELEASE[state_type]

@@ -25,9 +25,9 @@ import torch as th
 from _common import RELEASE, machine_line
 from stable_baselines3.common.logger import configure
 
-from m3l.measure import rollout_forward_times
-from m3l.spec import parse_spec
-from m3l.train import build_model, make_training_env
+from m3l.runs.measure import rollout_forward_times
+from m3l.spec.load import parse_spec
+from m3l.runs.train import build_model, make_training_env
 
 PATHS = {"fp32": ("none", False), "bf16": ("bf16", False), "compile": ("none", True),
          "compile+bf16": ("bf16", True)}
@@ -36,7 +36,7 @@ CARRIED = ("_last_obs", "_last_episode_starts", "_last_original_obs")
 
 def time_rollout_forward(models: dict, env, repeats: int = 20) -> dict[str, dict[str, float]]:
     """Median seconds of one rollout step's policy call at batch n_envs, sb3's no_grad vs
-    inference mode (m3l.measure.rollout_forward_times: the same timing as m3l.calibrate's)."""
+    inference mode (m3l.runs.measure.rollout_forward_times: the same timing as m3l.calibrate's)."""
     obs = env.reset()
     device = next(iter(models.values())).device
     times = rollout_forward_times({n: m.policy for n, m in models.items()}, obs, device,

@@ -24,7 +24,7 @@ import statistics
 import torch as th
 from _common import RELEASE, fill_buffer, machine_line, peak_rss_gb, synthetic_learner
 
-from m3l.measure import time_updates
+from m3l.runs.measure import time_updates
 
 # name: (bf16, compiled)
 PATHS = {"fp32": (False, False), "bf16": (True, False), "compile": (False, True),
@@ -56,7 +56,7 @@ def main() -> None:
         fill_buffer(learner)
         learners[name] = learner
     # one warm-up each (allocator, kernels and, when compiled, the compilation itself), then in
-    # turns; CUDA events with synchronisation on a GPU (m3l.measure, as m3l.calibrate times them)
+    # turns; CUDA events with synchronisation on a GPU (m3l.runs.measure, as m3l.calibrate times them)
     timing = time_updates(learners, a.device, repeats=a.repeats)
     times = {name: t.seconds for name, t in timing.items()}
     cpu = {name: statistics.mean(t.cpu_seconds) for name, t in timing.items()}

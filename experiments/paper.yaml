@@ -1,7 +1,7 @@
 # The paper's main grid (Figs. 5 and 6): 3 tasks x 5 methods x 5 seeds = 75 runs.
 #
 # Hyper-parameters are Table 1 of the paper, completed by the authors' release where the paper is
-# silent (docs/fidelity.md#hyper-parameters). They equal the schema defaults of m3l/spec.py and
+# silent (docs/fidelity.md#hyper-parameters). They equal the schema defaults of m3l/spec/load.py and
 # are written out here so that this file alone documents the experiment.
 #
 # Cost: 75 runs x 3e6 env steps = 2.25e8 env steps (+ 15 frame-stack runs, framestack.yaml:

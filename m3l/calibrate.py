@@ -1,8 +1,8 @@
 """``python -m m3l.calibrate SPEC``: measure, on this machine, every constant the cost estimate
 uses for that spec, and write them to this machine's calibration file.
 
-The estimate that ``m3l.run --dry-run``, the cost guard and ``m3l.launch`` print is only as good
-as its constants; built-in ones were measured on one reference VM or assumed (:mod:`m3l.cost`).
+The estimate that ``m3l.run --dry-run``, the cost guard and ``m3l.runs.launch`` print is only as good
+as its constants; built-in ones were measured on one reference VM or assumed (:mod:`m3l.runs.cost`).
 This command measures, for the spec's runs (``--run`` to pick some, ``KEY=VALUE`` overrides as
 in ``m3l.run``):
 
@@ -21,9 +21,9 @@ in ``m3l.run``):
 Each constant is timed for about ``--seconds`` after a warm-up (at least one timed call, so an
 update slower than the budget still counts), and stored with its spread (min-max over chunks or
 calls) in ``CALIBRATION_DIR/<fingerprint>.json``, merged with what that file already holds. The
-fingerprint (:mod:`m3l.calibration`) names this machine; on a cluster, run this inside one
+fingerprint (:mod:`m3l.runs.calibration`) names this machine; on a cluster, run this inside one
 allocation of the node type the runs will use and point the spec's ``slurm.calibration`` at the
-file it writes. The same measuring code serves ``benchmarks/`` (:mod:`m3l.measure`).
+file it writes. The same measuring code serves ``benchmarks/`` (:mod:`m3l.runs.measure`).
 
 The CUDA path has not been run in this project (no GPU machine was available to it): where no
 GPU is visible, ``--device cuda`` is refused and the GPU constants stay marked as assumed.
@@ -45,12 +45,12 @@ from typing import Any
 
 import torch as th
 
-from m3l import calibration as cal_mod
-from m3l.calibration import Calibration, CalibrationError, Entry
-from m3l.config import RunConfig
-from m3l.device import DeviceError, resolve_device
-from m3l.envfactory import make_env
-from m3l.measure import (
+from m3l.runs import calibration as cal_mod
+from m3l.runs.calibration import Calibration, CalibrationError, Entry
+from m3l.spec.schema import RunConfig
+from m3l.runs.device import DeviceError, resolve_device
+from m3l.envs.factory import make_env
+from m3l.runs.measure import (
     PeakMemory,
     env_stepper,
     fill_buffer,
@@ -63,8 +63,8 @@ from m3l.measure import (
     timer_for,
     vec_env_stepper,
 )
-from m3l.spec import SpecError, add_spec_arguments, load_spec, select
-from m3l.train import make_training_env
+from m3l.spec.load import SpecError, add_spec_arguments, load_spec, select
+from m3l.runs.train import make_training_env
 
 DEFAULT_SECONDS = 5.0
 KINDS = ("python_start", "env", "scaling", "update", "inference")
@@ -116,7 +116,7 @@ def measure_python_start(seconds: float) -> Entry:
     start = time.perf_counter()
     while not times or time.perf_counter() - start < seconds:
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-c", "import m3l.run, m3l.tracking"], check=True, capture_output=True)
+        subprocess.run([sys.executable, "-c", "import m3l.run, m3l.runs.tracking"], check=True, capture_output=True)
         times.append(time.perf_counter() - t0)
     med, low, high, n = _summary(times)
     return _entry("python_start", {}, med, "s", low, high, n, sum(times))

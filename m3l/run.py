@@ -4,12 +4,12 @@ Rerunning the same command is always safe: finished runs (``done.json``) are ski
 ones resume from their newest valid checkpoint, and a run directory bound to another config is
 refused before anything is trained.
 
-``--stage eval`` evaluates the (selected) runs instead (:mod:`m3l.evaluate`: the last
+``--stage eval`` evaluates the (selected) runs instead (:mod:`m3l.evaluation.evaluate`: the last
 ``eval.checkpoints`` checkpoints x ``eval.episodes`` episodes per condition -> ``eval.csv`` and
 ``eval.json`` in each run directory); ``--stage all`` trains, then evaluates.
 
 **Cost guard.** With the local launcher, training starts only after the estimate for this
-machine (:mod:`m3l.cost`: its cores and device, its calibration file if there is one) has been
+machine (:mod:`m3l.runs.cost`: its cores and device, its calibration file if there is one) has been
 printed, and not at all when the training left exceeds ``--max-hours`` (default 24) unless
 ``--yes`` is given: a paper-size spec on a laptop would otherwise start a run of weeks without a
 word. The refusal comes within seconds, before any directory is made, and says how to run the
@@ -31,8 +31,8 @@ import sys
 import time
 from pathlib import Path
 
-from m3l.calibration import CalibrationError
-from m3l.cost import (
+from m3l.runs.calibration import CalibrationError
+from m3l.runs.cost import (
     EXIT_COST,
     add_cost_arguments,
     estimate,
@@ -44,8 +44,8 @@ from m3l.cost import (
     run_state,
     slurm_target,
 )
-from m3l.device import DeviceError, resolve_device
-from m3l.evaluate import (
+from m3l.runs.device import DeviceError, resolve_device
+from m3l.evaluation.evaluate import (
     EXIT_EVAL,
     EXIT_INTERRUPTED,
     INTERRUPTED,
@@ -53,9 +53,9 @@ from m3l.evaluate import (
     evaluate_spec,
     spec_eval_config,
 )
-from m3l.launch import RunLockedError, add_launcher_arguments, launch, run_lock
-from m3l.spec import RunConfig, SpecError, add_spec_arguments, load_spec, select
-from m3l.train import (
+from m3l.runs.launch import RunLockedError, add_launcher_arguments, launch, run_lock
+from m3l.spec.load import RunConfig, SpecError, add_spec_arguments, load_spec, select
+from m3l.runs.train import (
     ConfigMismatchError,
     RunInterrupted,
     is_done,

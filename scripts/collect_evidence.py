@@ -18,8 +18,8 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from m3l.report import figures_dir
-from m3l.spec import load_spec
+from m3l.figures.report import figures_dir
+from m3l.spec.load import load_spec
 
 RUN_FILES = ("train_log.csv", "eval.csv", "eval.json", "config.yaml")
 EXPERIMENT_FILES = ("summary.csv", "curves.csv")

@@ -31,8 +31,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from m3l import report as rp
-from m3l.spec import load_spec
+from m3l.figures import report as rp
+from m3l.spec.load import load_spec
 
 spec_path, out = Path(sys.argv[1]), Path(sys.argv[2])
 spec = load_spec(spec_path)

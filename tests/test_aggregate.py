@@ -1,4 +1,4 @@
-"""Statistics of m3l.aggregate on synthetic data whose answers are worked out by hand."""
+"""Statistics of m3l.tables.aggregate on synthetic data whose answers are worked out by hand."""
 
 import json
 import math
@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from m3l import aggregate as ag
+from m3l.tables import aggregate as ag
 
 
 def episodes(task="insertion", method="m3l", seed=0, checkpoints=4, n_episodes=25,

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from m3l.checkpoint import (
+from m3l.runs.checkpoint import (
     FORMAT,
     LEGACY_FORMAT,
     REQUIRED,
@@ -27,7 +27,7 @@ from m3l.checkpoint import (
     save_checkpoint,
     upgrade_trusted,
 )
-from m3l.checkpoint import main as checkpoint_main
+from m3l.runs.checkpoint import main as checkpoint_main
 
 
 def _payload(**extra: object) -> dict:

@@ -5,9 +5,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from m3l import aggregate as ag
-from m3l import claims as cl
-from m3l.claims import INCONCLUSIVE, NOT_SUPPORTED, SUPPORTED, Estimate
+from m3l.tables import aggregate as ag
+from m3l.tables import claims as cl
+from m3l.tables.claims import INCONCLUSIVE, NOT_SUPPORTED, SUPPORTED, Estimate
 
 TASKS = ("insertion", "door", "hand")
 

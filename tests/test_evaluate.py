@@ -9,10 +9,10 @@ import json
 import pytest
 import yaml
 
-from m3l import evaluate as ev
+from m3l.evaluation import evaluate as ev
 from m3l.run import main as run_main
-from m3l.spec import load_spec
-from m3l.train import train_run
+from m3l.spec.load import load_spec
+from m3l.runs.train import train_run
 
 TINY_TRAIN = dict(n_envs=2, rollout=32, batch_size=16, n_epochs=1, total_steps=64, checkpoint_every=32,
                   torch_threads=1)
@@ -123,7 +123,7 @@ def test_unfinished_or_stale_runs_are_refused(trained, tmp_path):
 
 
 def test_eval_block_is_validated(tmp_path, tiny_model):
-    from m3l.spec import SpecError  # noqa: PLC0415
+    from m3l.spec.load import SpecError  # noqa: PLC0415
 
     with pytest.raises(SpecError, match="eval"):
         load_spec(write_spec(tmp_path, tiny_model, eval=dict(episodes=0)))

@@ -123,8 +123,8 @@ def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_the_graph_sees_the_package() -> None:
     graph = import_graph()
-    assert "m3l.config" in graph and "m3l.envs.insertion" in graph
-    assert "m3l.config" in graph["m3l.spec"]
+    assert "m3l.spec.schema" in graph and "m3l.envs.insertion" in graph
+    assert "m3l.spec.schema" in graph["m3l.spec.load"]
 
 
 def test_cycle_finder_reports_a_cycle() -> None:
@@ -135,5 +135,56 @@ def test_cycle_finder_reports_a_cycle() -> None:
 def test_no_import_cycles_in_the_package() -> None:
     cycles = find_cycles(import_graph())
     assert not cycles, ("import cycles in m3l/ (one per group of modules that reach each other; "
-                        "the schema belongs in m3l.config, which imports no stage):\n"
+                        "the schema belongs in m3l.spec.schema, which imports no stage):\n"
                         + "\n".join(" -> ".join(c) for c in cycles))
+
+
+# The pipeline, lowest layer first. A module may import its own layer and the ones below it, never
+# one above: the schema never needs the trainer, the trainer never the report. Commands (the
+# top-level modules a user runs with ``python -m m3l.<command>``) sit above every stage.
+LAYERS: list[tuple[str, tuple[str, ...]]] = [
+    ("base", ("m3l", "m3l.atomic", "m3l.methods")),
+    ("components", ("m3l.envs", "m3l.models", "m3l.algo")),
+    ("spec", ("m3l.spec",)),
+    ("runs", ("m3l.runs",)),
+    ("evaluation", ("m3l.evaluation",)),
+    ("tables", ("m3l.tables",)),
+    ("figures", ("m3l.figures",)),
+    ("commands", ("m3l.run", "m3l.evaluate", "m3l.report", "m3l.calibrate", "m3l.checkpoint",
+                  "m3l.demo")),
+]
+
+
+def layer_of(module: str) -> int:
+    """Index in LAYERS of the longest prefix that names ``module``'s place."""
+    best, best_len = None, -1
+    for i, (_, prefixes) in enumerate(LAYERS):
+        for prefix in prefixes:
+            matches = module == prefix or (prefix != "m3l" and module.startswith(prefix + "."))
+            if matches and len(prefix) > best_len:
+                best, best_len = i, len(prefix)
+    if best is None:
+        raise AssertionError(f"{module} has no layer: add it (or its package) to LAYERS in {__file__}")
+    return best
+
+
+def upward_imports(graph: dict[str, set[str]]) -> list[str]:
+    return sorted(f"{a} ({LAYERS[layer_of(a)][0]}) imports {b} ({LAYERS[layer_of(b)][0]})"
+                  for a, targets in graph.items() for b in targets if layer_of(b) > layer_of(a))
+
+
+def test_every_module_has_a_layer() -> None:
+    for module in import_graph():
+        layer_of(module)
+
+
+def test_layer_check_catches_an_upward_import() -> None:
+    assert upward_imports({"m3l.spec.schema": {"m3l.runs.train"}, "m3l.runs.train": set()}) == [
+        "m3l.spec.schema (spec) imports m3l.runs.train (runs)"]
+    assert upward_imports({"m3l.runs.train": {"m3l.spec.schema"}, "m3l.spec.schema": set()}) == []
+
+
+def test_imports_go_down_the_pipeline() -> None:
+    """Counts imports inside functions too: a lazy import up the pipeline is still a layer broken."""
+    bad = upward_imports(import_graph())
+    assert not bad, "imports up the pipeline (lower layers never import higher ones):\n" + "\n".join(bad)

@@ -301,8 +301,8 @@ def test_bad_placement_names_the_option(kwargs, message):
 
 
 def test_placement_options_come_from_the_spec():
-    from m3l.envfactory import env_kwargs
-    from m3l.spec import parse_spec
+    from m3l.envs.factory import env_kwargs
+    from m3l.spec.load import parse_spec
 
     spec = parse_spec({"experiment": "x", "tasks": ["insertion"], "methods": ["m3l"], "seeds": [0],
                        "env": {"kwargs": {"start_range": 0.0, "hole_offset_range": [0.0, 0.0]}}})

@@ -7,9 +7,9 @@ import pandas as pd
 import pytest
 import yaml
 
-from m3l import report as rp
+from m3l.figures import report as rp
 from m3l.run import main as run_main
-from m3l.spec import load_spec
+from m3l.spec.load import load_spec
 
 TINY_TRAIN = dict(n_envs=2, rollout=32, batch_size=16, n_epochs=1, total_steps=64, checkpoint_every=32,
                   torch_threads=1)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from m3l.spec import SpecError, diff_configs, load_spec, parse_spec
+from m3l.spec.load import SpecError, diff_configs, load_spec, parse_spec
 
 BASE = {"experiment": "e", "tasks": ["insertion"], "methods": ["m3l"], "seeds": [0]}
 
@@ -161,7 +161,9 @@ def test_every_command_takes_overrides_and_every_flag_has_help(tmp_path, capsys,
     """run --dry-run, evaluate and report read overrides the same way, and errors exit 2."""
     import argparse
 
-    from m3l import evaluate, report, run
+    from m3l.evaluation import evaluate
+    from m3l.figures import report
+    from m3l import run
 
     spec = _spec_file(tmp_path)
     assert run.main([str(spec), "--dry-run", "train.total_steps=4096", "seeds=[5]",

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from m3l.spec import SpecError, load_spec
+from m3l.spec.load import SpecError, load_spec
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -13,10 +13,10 @@ import pytest
 import yaml
 from conftest import TINY_MODEL
 
-from m3l.checkpoint import list_checkpoints
+from m3l.runs.checkpoint import list_checkpoints
 from m3l.run import main as run_main
-from m3l.spec import SpecError, parse_spec
-from m3l.train import train_run
+from m3l.spec.load import SpecError, parse_spec
+from m3l.runs.train import train_run
 
 HERE = Path(__file__).parent
 
@@ -148,7 +148,7 @@ def test_wandb_is_never_imported_when_off(tmp_path):
     code = "\n".join([
         f"import sys; sys.path.insert(0, {str(HERE)!r})",
         "import fakes; fakes.register_fake_tasks()",
-        "from m3l.spec import parse_spec; from m3l.train import train_run; import m3l.run, m3l.evaluate",
+        "from m3l.spec.load import parse_spec; from m3l.runs.train import train_run; import m3l.run, m3l.evaluation.evaluate",
         f"spec = parse_spec({spec!r})",
         f"cfg = spec.runs()[0]; train_run(cfg, cfg.run_dir({str(tmp_path)!r}), progress=False, logging=spec.logging)",
         "assert 'wandb' not in sys.modules, 'wandb imported'",

@@ -18,11 +18,11 @@ import torch
 import yaml
 from conftest import TINY_MODEL
 
-from m3l.checkpoint import list_checkpoints, load_checkpoint, load_policy
-from m3l.envfactory import make_env
+from m3l.runs.checkpoint import list_checkpoints, load_checkpoint, load_policy
+from m3l.envs.factory import make_env
 from m3l.run import main as run_main
-from m3l.spec import parse_spec
-from m3l.train import ConfigMismatchError, train_run
+from m3l.spec.load import parse_spec
+from m3l.runs.train import ConfigMismatchError, train_run
 
 HERE = Path(__file__).parent
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(HERE.parent)}
@@ -195,7 +195,7 @@ def test_linear_lr_schedule_decays_with_env_steps(tmp_path):
 
 
 def test_unknown_lr_schedule_names_the_field(tmp_path):
-    from m3l.spec import SpecError
+    from m3l.spec.load import SpecError
 
     with pytest.raises(SpecError, match="train.lr_schedule"):
         parse_spec(yaml.safe_load(write_spec(tmp_path / "s.yaml", train={"lr_schedule": "cosine"}).read_text()))
@@ -228,7 +228,7 @@ def test_a_device_that_is_not_here_is_refused_before_anything_is_made(tmp_path, 
     assert "Traceback" not in out.stderr
     assert not root.exists()
 
-    from m3l.device import DeviceError
+    from m3l.runs.device import DeviceError
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     cfg = parse_spec(yaml.safe_load(spec.read_text())).runs()[0]
@@ -290,17 +290,17 @@ def test_a_line_per_rollout_and_a_resume_line_without_a_progress_bar(tmp_path, c
 
 def test_the_progress_bar_moves_during_a_rollout(tmp_path, monkeypatch):
     """The bar follows env steps, not rollouts: one 64-step rollout shows 2, 4, ... on the way."""
-    import m3l.train
+    import m3l.runs.train
 
     seen = []
 
-    class Recording(m3l.train.tqdm):
+    class Recording(m3l.runs.train.tqdm):
         def update(self, n=1):
             out = super().update(n)
             seen.append(self.n)
             return out
 
-    monkeypatch.setattr(m3l.train, "tqdm", Recording)
+    monkeypatch.setattr(m3l.runs.train, "tqdm", Recording)
     spec = write_spec(tmp_path / "s.yaml", env={"vec_env": "dummy"}, train={"total_steps": 64, "checkpoint_every": 64})
     cfg = parse_spec(yaml.safe_load(spec.read_text())).runs()[0]
     train_run(cfg, cfg.run_dir(tmp_path), progress=True)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from m3l.video import CAPTION_HEIGHT, SCALE, Episode, episode_frames, read_mp4, write_mp4
+from m3l.evaluation.video import CAPTION_HEIGHT, SCALE, Episode, episode_frames, read_mp4, write_mp4
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -49,8 +49,8 @@ def test_mp4_round_trip(tmp_path):
 
 
 def test_video_cli_on_the_smoke_spec(tmp_path):
-    """One smoke run, one checkpoint, one test episode: train, then ``m3l.evaluate --video 1``."""
-    from m3l.evaluate import main as evaluate_main
+    """One smoke run, one checkpoint, one test episode: train, then ``m3l.evaluation.evaluate --video 1``."""
+    from m3l.evaluation.evaluate import main as evaluate_main
     from m3l.run import main as run_main
 
     spec = tmp_path / "spec.yaml"

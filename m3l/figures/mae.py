@@ -65,7 +65,7 @@ def _mask_image(x: np.ndarray, masked: np.ndarray, patch: int, fill: float) -> n
 def collect_observations(policy: Any, cfg: Any, samples: int, steps: int | None = None,
                          seed: int = 0) -> list[dict[str, np.ndarray]]:
     """``samples`` frame-stacked observations at evenly spaced steps of one policy rollout."""
-    from m3l.envfactory import make_env  # noqa: PLC0415
+    from m3l.envs.factory import make_env  # noqa: PLC0415
 
     env = make_env(cfg.task, cfg, seed, "train")
     try:
@@ -138,7 +138,7 @@ def _cmap():
 
 def mae_reconstruction(checkpoint: str | Path, out: str | Path, samples: int = 4, seed: int = 0) -> Path:
     """Load ``checkpoint``, roll its policy out, reconstruct, save the PDF; returns its path."""
-    from m3l.checkpoint import load_policy  # noqa: PLC0415
+    from m3l.runs.checkpoint import load_policy  # noqa: PLC0415
     from m3l.figures.results import save_pdf  # noqa: PLC0415
 
     policy, cfg = load_policy(checkpoint)

@@ -1,4 +1,4 @@
-"""The paper's result figures (Figs. 5-7) drawn from tidy frames made by ``m3l.aggregate``.
+"""The paper's result figures (Figs. 5-7) drawn from tidy frames made by ``m3l.tables.aggregate``.
 
 Each function takes a frame and returns a ``matplotlib.figure.Figure`` built without pyplot, so
 nothing leaks between figures in long scripts and no display is needed. Every figure draws
@@ -19,7 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from m3l.aggregate import METHODS, TASKS
+from m3l.tables.aggregate import METHODS, TASKS
 from m3l.atomic import atomic_write_bytes
 
 METHOD_ORDER: tuple[str, ...] = METHODS

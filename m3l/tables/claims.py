@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from m3l.aggregate import TASKS, summarize_auc
+from m3l.tables.aggregate import TASKS, summarize_auc
 
 SUPPORTED = "supported"
 NOT_SUPPORTED = "not supported"

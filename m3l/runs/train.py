@@ -38,20 +38,20 @@ from tqdm.auto import tqdm
 
 from m3l.algo import PPOMAE, CompactDictRolloutBuffer
 from m3l.atomic import atomic_write_json, atomic_write_text
-from m3l.checkpoint import (  # build_policy, policy_kwargs: importable from here as before
+from m3l.runs.checkpoint import (  # build_policy, policy_kwargs: importable from here as before
     build_policy,  # noqa: F401
     checkpoint_path,
     latest_valid_checkpoint,
     policy_kwargs,
     save_checkpoint,
 )
-from m3l.config import resolve_stored
-from m3l.device import describe_device, resolve_device, startup_line
-from m3l.envfactory import make_vec_env
+from m3l.spec.schema import resolve_stored
+from m3l.runs.device import describe_device, resolve_device, startup_line
+from m3l.envs.factory import make_vec_env
 from m3l.methods import get_method
 from m3l.models.policy import M3LPolicy
-from m3l.spec import LoggingConfig, RunConfig, diff_configs
-from m3l.tracking import log_iteration, make_logger
+from m3l.spec.load import LoggingConfig, RunConfig, diff_configs
+from m3l.runs.tracking import log_iteration, make_logger
 
 LOG_COLUMNS = [
     "env_steps", "iteration", "episode_return", "episode_length", "success_rate", "rep_loss",
@@ -98,7 +98,7 @@ def learning_rate_schedule(t: Any) -> float | Schedule:
 
 
 def build_model(cfg: RunConfig, env: Any, device: th.device | None = None) -> PPOMAE:
-    """The learner; ``device`` defaults to ``train.device`` checked by :func:`m3l.device.resolve_device`
+    """The learner; ``device`` defaults to ``train.device`` checked by :func:`m3l.runs.device.resolve_device`
     (sb3 alone would put a model meant for a missing GPU on the CPU without a word)."""
     t, method = cfg.train, get_method(cfg.method)
     device = device if device is not None else resolve_device(t.device, "train.device")
@@ -334,9 +334,9 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
 
     ``stop`` is polled after every update (the only point where the learning state is complete):
     when it returns True the run checkpoints there and raises :class:`TrainingInterrupted`, so a
-    job that SLURM is about to end loses no finished iteration (m3l.launch.TrainJob uses it).
+    job that SLURM is about to end loses no finished iteration (m3l.runs.launch.TrainJob uses it).
     ``logging`` (the spec's ``logging:`` block) picks the curve sinks besides train_log.csv
-    (:mod:`m3l.tracking`: TensorBoard by default, W&B on request); it never changes training.
+    (:mod:`m3l.runs.tracking`: TensorBoard by default, W&B on request); it never changes training.
     A Ctrl-C raises :class:`RunInterrupted` (a KeyboardInterrupt) that says where a rerun resumes.
     """
     device = resolve_device(cfg.train.device, "train.device")  # before anything is created

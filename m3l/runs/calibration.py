@@ -8,7 +8,7 @@ therefore holds constants measured by ``python -m m3l.calibrate`` together with 
 were measured on, and its name is that machine's **fingerprint**: CPU model and flags, usable
 cores, GPU model and memory, torch and CUDA versions. A reader applies a file of another
 fingerprint only when it is named explicitly, and says so; otherwise the estimate names the
-built-in constants it falls back to (:mod:`m3l.cost`).
+built-in constants it falls back to (:mod:`m3l.runs.cost`).
 
 Every constant is keyed by what it depends on (:func:`env_params`, :func:`scaling_params`,
 :func:`update_params`, :func:`inference_params`), so a figure measured for one spec's model,
@@ -16,7 +16,7 @@ batch, precision or pad resolution is never used for a run it does not describe:
 enters the estimate through a figure measured at that size.
 
 The files are machine-specific outputs (``calibration/`` is git-ignored). This module only reads
-and writes them; the measurements live in :mod:`m3l.measure`, the command in :mod:`m3l.calibrate`.
+and writes them; the measurements live in :mod:`m3l.runs.measure`, the command in :mod:`m3l.calibrate`.
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ from pathlib import Path
 from typing import Any
 
 from m3l.atomic import atomic_write_json
-from m3l.config import RunConfig
-from m3l.envfactory import env_kwargs, get_task
+from m3l.spec.schema import RunConfig
+from m3l.envs.factory import env_kwargs, get_task
 from m3l.methods import get_method
 
 FORMAT = 1

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 from stable_baselines3.common.logger import KVWriter, Logger, TensorBoardOutputFormat
 
 if TYPE_CHECKING:
-    from m3l.config import LoggingConfig, RunConfig, WandbConfig
+    from m3l.spec.schema import LoggingConfig, RunConfig, WandbConfig
 
 WANDB_ID_FILE = "wandb_id"
 

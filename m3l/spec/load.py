@@ -20,7 +20,7 @@ including file: mappings merge key by key, everything else (lists included) is r
 ``null`` resets a key to its default.
 
 The schema classes (:class:`Spec`, :class:`RunConfig`, the ``eval:``, ``slurm:`` and ``report:``
-blocks) live in :mod:`m3l.config`; this module reads spec files into them.
+blocks) live in :mod:`m3l.spec.schema`; this module reads spec files into them.
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ from typing import Any, get_args
 import yaml
 from pydantic import BaseModel, ValidationError
 
-# The schema lives in m3l.config; these names stay importable from here.
-from m3l.config import (  # noqa: F401
+# The schema lives in m3l.spec.schema; these names stay importable from here.
+from m3l.spec.schema import (  # noqa: F401
     TASK_DEFAULTS,
     EnvConfig,
     EvalConfig,

@@ -4,7 +4,7 @@ A spec's blocks configure different stages (``train``/``model``/``env`` the run,
 evaluation, ``slurm:`` the cluster job, ``report:`` tables and figures), but they are validated
 together when a spec loads, so their classes live here rather than in the stages: a stage imports
 this module, never the other way round, and loading a spec imports no stage.
-:mod:`m3l.spec` loads, merges and resolves spec files into these classes and re-exports them.
+:mod:`m3l.spec.load` loads, merges and resolves spec files into these classes and re-exports them.
 
 Only ``train``/``model``/``env`` enter a run's resolved :class:`RunConfig` (what a run directory
 is bound to); ``eval``/``slurm``/``report``/``logging`` never do, so editing them never
@@ -31,7 +31,7 @@ from pydantic import (
     model_validator,
 )
 
-from m3l.envfactory import TASK_TABLE
+from m3l.envs.factory import TASK_TABLE
 from m3l.methods import METHODS
 
 CONDITIONS = ("test", "train")
@@ -195,7 +195,7 @@ def config_hash(cfg: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
 
 
-# --- the eval: block (m3l.evaluate) ---------------------------------------------------------
+# --- the eval: block (m3l.evaluation.evaluate) ---------------------------------------------------------
 
 class EvalConfig(Strict):
     """The spec's ``eval:`` block. It never enters a run's resolved config (changing it reruns
@@ -220,7 +220,7 @@ class EvalConfig(Strict):
         return config_hash(self.model_dump(mode="json"))
 
 
-# --- the slurm: block (m3l.launch, m3l.cost) ------------------------------------------------
+# --- the slurm: block (m3l.runs.launch, m3l.runs.cost) ------------------------------------------------
 
 class SlurmConfig(Strict):
     """The spec's ``slurm:`` block: resources of one training job (one run).
@@ -257,7 +257,7 @@ def cpus_for(cfg: RunConfig, slurm: SlurmConfig) -> int:
     return slurm.cpus_per_task or cfg.train.n_envs + 2
 
 
-# --- the report: block (m3l.report) ---------------------------------------------------------
+# --- the report: block (m3l.figures.report) ---------------------------------------------------------
 
 class MAEFigureConfig(Strict):
     task: str | None = Field(None, description="default: the spec's first task")
@@ -283,7 +283,7 @@ class ReportConfig(Strict):
         return config_hash(self.model_dump(mode="json"))
 
 
-# --- the logging: block (m3l.tracking) -----------------------------------------------------
+# --- the logging: block (m3l.runs.tracking) -----------------------------------------------------
 
 class WandbConfig(Strict):
     """Weights & Biases for every training run of the spec (``pip install wandb``)."""

@@ -1,6 +1,6 @@
 """Videos of evaluated policies: what a success rate cannot show (how a peg is pushed, where it slips).
 
-This module draws and encodes; :func:`m3l.evaluate.record_videos` (``python -m m3l.evaluate SPEC
+This module draws and encodes; :func:`m3l.evaluation.evaluate.record_videos` (``python -m m3l.evaluate SPEC
 --video N``) decides which episodes: the first N evaluation episodes of every evaluated checkpoint
 and condition, into ``<run_dir>/videos/step_<N>/<condition>_ep<k>.mp4`` plus ``videos/index.csv``.
 It imports nothing of the harness, so any script can record a policy with :func:`record_episode`.
@@ -172,7 +172,7 @@ def _last(x: np.ndarray, rank: int) -> np.ndarray:
 
 
 def record_episode(policy: Any, env: Any, seed: int, deterministic: bool) -> Episode:
-    """One episode from ``reset(seed=seed)``, as :func:`m3l.evaluate.run_episode` plays it."""
+    """One episode from ``reset(seed=seed)``, as :func:`m3l.evaluation.evaluate.run_episode` plays it."""
     import torch as th
 
     episode = Episode()

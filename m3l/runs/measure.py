@@ -1,13 +1,13 @@
 """The measurements behind the cost model and the benchmarks: one implementation of each.
 
-``python -m m3l.calibrate`` (the constants of :mod:`m3l.cost`, on the machine it runs on) and the
+``python -m m3l.calibrate`` (the constants of :mod:`m3l.runs.cost`, on the machine it runs on) and the
 scripts in ``benchmarks/`` (ratios against the release or a baseline) time the same things, so
 they call the same functions here; a fix to how something is timed then reaches both.
 
 * :func:`run_timed`: a step function called in chunks, either for a number of calls or for a
   number of seconds; each chunk gives one rate, so a figure comes with its spread. The env step
   rate of one process and of ``n_envs`` processes are this around ``env.step``.
-* :func:`learner_for`: the real learner of a run config (``m3l.train.build_model``: the same
+* :func:`learner_for`: the real learner of a run config (``m3l.runs.train.build_model``: the same
   PPOMAE, buffer and keyword arguments as training), over a stand-in env that only carries the
   spaces, with a one-minibatch rollout; :func:`fill_buffer` fills it as a rollout would.
 * :func:`time_updates`: ``PPOMAE.train()`` on such learners, in turns after one warm-up each.
@@ -39,11 +39,11 @@ from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from m3l.algo import PPOMAE, CompactDictRolloutBuffer
-from m3l.config import RunConfig
-from m3l.envfactory import get_task
+from m3l.spec.schema import RunConfig
+from m3l.envs.factory import get_task
 from m3l.envs.common import observation_space
 from m3l.methods import get_method
-from m3l.train import build_model
+from m3l.runs.train import build_model
 
 # --- timers ----------------------------------------------------------------------------------------
 
@@ -238,7 +238,7 @@ def stacked_spaces(cfg: RunConfig) -> tuple[spaces.Dict, spaces.Box]:
 
 def learner_for(cfg: RunConfig, device: th.device | str, *, amp: str | None = None,
                 rollout: int | None = None, n_envs: int = 1, n_epochs: int = 1) -> PPOMAE:
-    """The learner ``m3l.train.build_model`` makes for ``cfg``, with a rollout of ``rollout``
+    """The learner ``m3l.runs.train.build_model`` makes for ``cfg``, with a rollout of ``rollout``
     samples over ``n_envs`` envs (default: one minibatch, so that ``train()`` is one update)."""
     t = cfg.train
     rollout = rollout or t.batch_size

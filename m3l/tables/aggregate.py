@@ -54,7 +54,7 @@ EVAL_METRICS: tuple[str, ...] = ("success", "return", "length")
 RUN_ID_COLUMNS: tuple[str, ...] = ("task", "method", "seed")
 TRAIN_LOG_COLUMNS: tuple[str, ...] = ("env_steps", "ep_return_mean", "success_rate")
 CURVE_METRICS: tuple[str, ...] = ("success_rate", "ep_return_mean")
-# Column names of m3l.train's train_log.csv that mean the same as ours.
+# Column names of m3l.runs.train's train_log.csv that mean the same as ours.
 TRAIN_LOG_ALIASES: dict[str, str] = {"episode_return": "ep_return_mean"}
 # Files in a run directory that may carry its identity (task, method, seed, frame_stack).
 RUN_META_FILES: tuple[str, ...] = ("run.json", "spec.json", "config.json")

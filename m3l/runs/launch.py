@@ -40,10 +40,10 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-import m3l.train
-from m3l import cost
-from m3l.config import LoggingConfig, RunConfig, SlurmConfig, Spec, cpus_for
-from m3l.train import is_done
+import m3l.runs.train
+from m3l.runs import cost
+from m3l.spec.schema import LoggingConfig, RunConfig, SlurmConfig, Spec, cpus_for
+from m3l.runs.train import is_done
 
 
 def parse_extra_flags(flags: Sequence[str]) -> dict[str, Any]:
@@ -233,9 +233,9 @@ class TrainJob:
 
     def __call__(self, cfg_dict: dict[str, Any], run_dir: str,
                  logging: dict[str, Any] | None = None) -> dict[str, Any]:
-        train_run = m3l.train.train_run
+        train_run = m3l.runs.train.train_run
         # raised by train_run(stop=...) after its checkpoint at the safe point
-        interrupted = getattr(m3l.train, "TrainingInterrupted", _NeverRaised)
+        interrupted = getattr(m3l.runs.train, "TrainingInterrupted", _NeverRaised)
 
         cfg = RunConfig.model_validate(cfg_dict)
         sinks = LoggingConfig.model_validate(logging) if logging is not None else None

@@ -10,7 +10,7 @@ The model of one run is PPO's alternation, with no overlap between its two phase
 
 An estimate is made for a **target**: this machine (its cores, its CUDA device if any: what
 ``m3l.run`` with the local launcher will use) or one SLURM allocation (the spec's ``slurm:``
-block). Its constants come from a calibration file (:mod:`m3l.calibration`, written by
+block). Its constants come from a calibration file (:mod:`m3l.runs.calibration`, written by
 ``python -m m3l.calibrate``), where each one was measured for exactly the run it describes
 (task, observation, pads; model size, batch, precision, device; ``n_envs`` on those cores).
 For this machine the file of its own fingerprint is used when there is one; for a SLURM
@@ -25,7 +25,7 @@ built-in (and the calibrated figure it stands for).
 
 What is left to pay depends on what is already on disk, so this module also judges each run
 directory (:func:`run_state`: todo, partial, done or stale). The same verdict is what
-``--dry-run`` prints and what :mod:`m3l.report` checks before it aggregates, so that no stage
+``--dry-run`` prints and what :mod:`m3l.figures.report` checks before it aggregates, so that no stage
 reports, counts or aggregates a run trained from another config than the spec's.
 
 :func:`guard` is the cost guard of ``m3l.run`` with the local launcher: a spec whose remaining
@@ -44,12 +44,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from m3l import calibration as cal_mod
-from m3l.calibration import Calibration, Entry
-from m3l.checkpoint import latest_valid_checkpoint
-from m3l.config import ModelConfig, RunConfig, SlurmConfig, cpus_for
+from m3l.runs import calibration as cal_mod
+from m3l.runs.calibration import Calibration, Entry
+from m3l.runs.checkpoint import latest_valid_checkpoint
+from m3l.spec.schema import ModelConfig, RunConfig, SlurmConfig, cpus_for
 from m3l.methods import get_method
-from m3l.train import is_done, stored_config_differences
+from m3l.runs.train import is_done, stored_config_differences
 
 
 @dataclass(frozen=True)
@@ -150,7 +150,7 @@ def add_cost_arguments(parser: argparse.ArgumentParser, guard: bool = False) -> 
     with ``guard``, the cost guard's (``--max-hours``, ``--yes``)."""
     group = parser.add_argument_group("cost estimate")
     group.add_argument("--throughput", action="append", metavar="NAME=VALUE",
-                       help="replace a constant of the cost estimate (built-in names: see m3l/cost.py); "
+                       help="replace a constant of the cost estimate (built-in names: see m3l/runs/cost.py); "
                             "repeatable")
     group.add_argument("--calibration", type=Path, default=None, metavar="FILE",
                        help="the calibration file for this machine's estimate (default: "
@@ -427,7 +427,7 @@ def format_block(est: Estimate) -> str:
     if measured:
         lines.append("cost: built-in, measured on the reference VM, not on this target: " + ", ".join(
             f"{s.name} = {s.value:g} {s.unit}" + (f" ({s.correction})" if s.correction else "")
-            for s in measured) + " (sources: m3l/cost.py)")
+            for s in measured) + " (sources: m3l/runs/cost.py)")
     return "\n".join(lines)
 
 

@@ -1,0 +1,380 @@
+"""Post-training evaluation: the paper's protocol (section 6.2), one row per episode.
+
+    python -m m3l.run SPEC --stage eval [--run task/method/seedK]   (the documented command)
+    python -m m3l.evaluate SPEC [--run ...]                          (the same, standalone)
+    python -m m3l.evaluate SPEC --video N [--run ...]                (MP4s instead, see below)
+
+For every run of the spec: the last ``eval.checkpoints`` checkpoints (paper: 4, spaced 1e5 env
+steps) x ``eval.episodes`` episodes (paper: 25) in every condition of ``eval.conditions`` (the
+task's test condition, the generalization setting of Fig. 5, and its train condition), with
+deterministic actions unless ``eval.deterministic`` is false (the paper does not say; the
+choice is recorded in every row and in the provenance record).
+
+Episodes are seeded by (eval.seed, run seed, condition, episode index) only, so every method and
+every checkpoint of a seed faces the very same initial states (common random numbers): method
+differences are not confounded with easier draws. Rewards are the env's raw rewards: the
+evaluation env has no VecNormalize, as in the release's EvalCallback.
+
+Outputs, written atomically into the run directory:
+
+* ``eval.csv``: task, method, seed, checkpoint_step, condition, episode, return, success, length,
+  plus frame_stack, deterministic and episode_seed;
+* ``eval.json``: provenance: git commit and dirty flag, package versions, the spec hash, the
+  run's resolved-config hash, the evaluation settings and the sha256 of every checkpoint used.
+
+``--video N`` records instead of evaluating: the first N episodes of every evaluated checkpoint
+and condition as MP4 (:mod:`m3l.evaluation.video`: camera view beside the tactile maps, return and success in
+the caption) into ``videos/step_<N>/<condition>_ep<k>.mp4``, and ``videos/index.csv`` last.
+
+Exit status, as from ``python -m m3l.run SPEC --stage eval``: 0 done; 2 the spec or the command
+is wrong (no such spec, unknown ``--run``, an ``eval.device`` this machine lacks); 4 a run cannot
+be evaluated (not trained, unfinished, or a checkpoint that is corrupt, of the legacy format or
+from another config: the message says which); 130 interrupted (Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import hashlib
+import importlib.metadata
+import io
+import json
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import m3l
+from m3l.evaluation import video
+from m3l.atomic import atomic_write_json, atomic_write_text
+from m3l.runs.checkpoint import EXIT_UNUSABLE, CheckpointError, list_checkpoints, load_policy
+from m3l.spec.schema import CONDITIONS, EvalConfig, RunConfig, Spec, SpecError, config_hash
+from m3l.runs.device import DeviceError, describe_device, resolve_device, startup_line
+from m3l.envs.factory import get_task, make_env
+from m3l.spec.load import add_spec_arguments, load_spec, select
+
+EVAL_FILE, PROVENANCE_FILE = "eval.csv", "eval.json"
+EVAL_PRECISION = "fp32"  # the checkpoints' training precision may differ; the forward here is fp32
+COLUMNS = ["task", "method", "seed", "checkpoint_step", "condition", "episode", "return", "success",
+           "length", "frame_stack", "deterministic", "episode_seed"]
+PACKAGES = ("m3l", "torch", "numpy", "mujoco", "gymnasium", "stable-baselines3", "robosuite",
+            "gymnasium-robotics", "pandas", "pydantic")
+
+
+EXIT_EVAL = EXIT_UNUSABLE  # one code for an unusable run or checkpoint, from every command
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, what a shell reports for a command ended by Ctrl-C
+INTERRUPTED = ("interrupted during evaluation; no partial eval.csv or eval.json is left (each is written "
+               "whole when its run is done): rerun the same command, with --skip-evaluated to skip the "
+               "runs already evaluated")
+
+
+class EvalError(RuntimeError):
+    """A run that cannot be evaluated; the message names the run and what is missing."""
+
+
+# --- pieces -----------------------------------------------------------------------------------------
+
+def select_checkpoints(run_id: str, run_dir: str | Path, n: int, require_done: bool = True) -> list[Path]:
+    """The last ``n`` checkpoints of a run (fewer if it has fewer), oldest first."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise EvalError(f"run {run_id}: no run directory {run_dir} (train it first: "
+                        f"python -m m3l.run SPEC --run {run_id})")
+    found = list_checkpoints(run_dir)
+    if not found:
+        raise EvalError(f"run {run_id}: no checkpoints in {run_dir / 'checkpoints'} (train it first: "
+                        f"python -m m3l.run SPEC --run {run_id})")
+    if require_done and not (run_dir / "done.json").exists():
+        raise EvalError(f"run {run_id}: training has not finished ({run_dir / 'done.json'} is missing; "
+                        f"newest checkpoint {found[-1].name}); resume it with python -m m3l.run SPEC "
+                        f"--run {run_id}, or set eval.require_done: false")
+    return found[-n:]
+
+
+def episode_seed(base: int, run_seed: int, condition: str, episode: int) -> int:
+    """The reset seed of one evaluation episode; independent of method and checkpoint."""
+    return int(np.random.SeedSequence([base, run_seed, CONDITIONS.index(condition), episode])
+               .generate_state(1)[0])
+
+
+def sha256_file(path: str | Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def git_state(cwd: str | Path | None = None) -> dict[str, Any]:
+    """Commit and dirty flag (tracked files only) of the repository holding the m3l package."""
+    where = Path(cwd) if cwd else Path(m3l.__file__).resolve().parents[1]
+
+    def git(*args: str) -> str | None:
+        try:
+            return subprocess.run(["git", "-C", str(where), *args], capture_output=True, text=True,
+                                  check=True, timeout=30).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return None
+
+    commit = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {"commit": commit, "dirty": None if status is None else bool(status),
+            "dirty_files": None if not status else [line[3:] for line in status.splitlines()][:50]}
+
+
+def package_versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def spec_hash(spec: Spec) -> str:
+    return config_hash(spec.model_dump(mode="json"))
+
+
+def run_episode(policy: Any, env: Any, seed: int, deterministic: bool) -> tuple[float, bool, int]:
+    """(return, success at the last step, length) of one episode from ``reset(seed=seed)``."""
+    obs, info = env.reset(seed=seed)
+    total, length, done = 0.0, 0, False
+    while not done:
+        action, _ = policy.predict(obs, deterministic=deterministic)
+        obs, reward, terminated, truncated, info = env.step(action)
+        total += float(reward)
+        length += 1
+        done = terminated or truncated
+    return total, bool(info.get("is_success", False)), length
+
+
+def checked_policy(cfg: RunConfig, path: Path, device: str) -> Any:
+    """The policy of a checkpoint, refused if it was trained from another config than ``cfg``."""
+    try:
+        policy, stored = load_policy(path, device)
+    except CheckpointError as err:
+        raise EvalError(f"run {cfg.run_id}: {err}") from err
+    if stored.config_hash() != cfg.config_hash():
+        raise EvalError(f"run {cfg.run_id}: {path} was trained with config {stored.config_hash()}, "
+                        f"the spec now resolves to {cfg.config_hash()}; retrain or restore the spec")
+    return policy
+
+
+def _checkpoints_and_envs(cfg: RunConfig, run_dir: Path, eval_cfg: EvalConfig,
+                          log: Any) -> tuple[list[Path], dict, dict[str, Any]]:
+    """The checkpoints to evaluate, one env per condition and the device record, shared by tables
+    and videos so that both see the same checkpoints, device, threads and episode starts."""
+    import torch as th
+
+    device = resolve_device(eval_cfg.device, "eval.device")  # a missing GPU is an error, not a CPU
+    checkpoints = select_checkpoints(cfg.run_id, run_dir, eval_cfg.checkpoints, eval_cfg.require_done)
+    if cfg.train.torch_threads:
+        th.set_num_threads(cfg.train.torch_threads)
+    info = describe_device(device, eval_cfg.device, EVAL_PRECISION)
+    print(startup_line(f"{cfg.run_id}: evaluating", info, "eval.device"), file=log, flush=True)
+    return checkpoints, {c: make_env(cfg.task, cfg, cfg.seed, c) for c in eval_cfg.conditions}, info
+
+
+# --- one run ----------------------------------------------------------------------------------------
+
+def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | None = None, *,
+                 spec_digest: str | None = None, log: Any = None) -> Path:
+    """Evaluate one run into ``run_dir/eval.csv`` (+ ``eval.json``); returns the csv path."""
+    import torch as th
+
+    eval_cfg, log = eval_cfg or EvalConfig(), log or sys.stderr  # stderr as it is now (capture, redirect)
+    run_dir = Path(run_dir)
+    checkpoints, envs, device_info = _checkpoints_and_envs(cfg, run_dir, eval_cfg, log)
+    started = time.time()
+    rows: list[dict[str, Any]] = []
+    used: list[dict[str, Any]] = []
+    try:
+        for path in checkpoints:
+            policy = checked_policy(cfg, path, device_info["device"])
+            step = int(path.stem.split("_")[1])
+            used.append({"file": str(path.relative_to(run_dir)), "step": step, "sha256": sha256_file(path)})
+            for condition, env in envs.items():
+                t0 = time.time()
+                for episode in range(eval_cfg.episodes):
+                    seed = episode_seed(eval_cfg.seed, cfg.seed, condition, episode)
+                    with th.inference_mode():
+                        ret, success, length = run_episode(policy, env, seed, eval_cfg.deterministic)
+                    rows.append({"task": cfg.task, "method": cfg.method, "seed": cfg.seed,
+                                 "checkpoint_step": step, "condition": condition, "episode": episode,
+                                 "return": ret, "success": success, "length": length,
+                                 "frame_stack": cfg.train.frame_stack,
+                                 "deterministic": eval_cfg.deterministic, "episode_seed": seed})
+                recent = rows[-eval_cfg.episodes:]
+                print(f"{cfg.run_id} step {step} {condition}: success "
+                      f"{np.mean([r['success'] for r in recent]):.2f}, return "
+                      f"{np.mean([r['return'] for r in recent]):.3g} ({time.time() - t0:.1f}s)", file=log)
+    finally:
+        for env in envs.values():
+            env.close()
+
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    provenance = {
+        "run_id": cfg.run_id, "task": cfg.task, "method": cfg.method, "seed": cfg.seed,
+        "experiment": cfg.experiment, "config_hash": cfg.config_hash(), "spec_hash": spec_digest,
+        "eval": eval_cfg.model_dump(mode="json"), "eval_hash": eval_cfg.config_hash(),
+        # The checkpoints were trained at this precision; the evaluation forward always runs fp32.
+        "train_precision": {"amp": cfg.train.amp}, "eval_precision": EVAL_PRECISION,
+        "device": device_info, "checkpoints": used, "n_rows": len(rows), "git": git_state(), "packages": package_versions(),
+        "host": platform.node(), "seconds": round(time.time() - started, 2),
+        "finished_at": datetime.datetime.now(datetime.UTC).isoformat(),
+    }
+    out = run_dir / EVAL_FILE
+    atomic_write_text(out, buffer.getvalue())
+    atomic_write_json(run_dir / PROVENANCE_FILE, provenance)
+    return out
+
+
+# --- a spec -----------------------------------------------------------------------------------------
+
+def spec_eval_config(spec: Spec) -> EvalConfig:
+    return getattr(spec, "eval", None) or EvalConfig()
+
+
+def evaluate_spec(spec: Spec, runs: list[RunConfig], results_root: str | Path = "results",
+                  skip_existing: bool = False) -> list[Path]:
+    """Evaluate ``runs`` (of ``spec``) one after another; every failure is collected and
+    reported together at the end so that one missing run does not hide the others."""
+    eval_cfg, digest, written, errors = spec_eval_config(spec), spec_hash(spec), [], []
+    resolve_device(eval_cfg.device, "eval.device")  # once, before any run is started
+    for i, cfg in enumerate(runs, 1):
+        run_dir = cfg.run_dir(results_root)
+        if skip_existing and _up_to_date(run_dir, cfg, eval_cfg):
+            print(f"[{i}/{len(runs)}] {cfg.run_id}: evaluated, skipped", file=sys.stderr)
+            continue
+        print(f"[{i}/{len(runs)}] evaluating {cfg.run_id}", file=sys.stderr)
+        try:
+            written.append(evaluate_run(cfg, run_dir, eval_cfg, spec_digest=digest))
+        except EvalError as err:
+            errors.append(str(err))
+    if errors:
+        raise EvalError("; ".join(errors))
+    return written
+
+
+def _up_to_date(run_dir: Path, cfg: RunConfig, eval_cfg: EvalConfig) -> bool:
+    prov = run_dir / PROVENANCE_FILE
+    if not (prov.exists() and (run_dir / EVAL_FILE).exists()):
+        return False
+    data = json.loads(prov.read_text())
+    return data.get("config_hash") == cfg.config_hash() and data.get("eval_hash") == eval_cfg.config_hash()
+
+
+# --- videos -------------------------------------------------------------------------------------------
+
+def record_run_videos(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig, episodes: int,
+                      log: Any = None) -> Path:
+    """MP4s of the first ``episodes`` evaluation episodes of each evaluated checkpoint and
+    condition of one run (:mod:`m3l.evaluation.video`); returns ``videos/index.csv``, written last.
+
+    Episode k is reset with the seed of eval.csv's episode k, so with deterministic actions the
+    video shows the very episode that the tables count.
+    """
+
+    if episodes < 1:
+        raise ValueError(f"videos need at least one episode, got {episodes}")
+    run_dir, log = Path(run_dir), log or sys.stderr
+    out_dir = run_dir / video.VIDEO_DIR
+    checkpoints, envs, device_info = _checkpoints_and_envs(cfg, run_dir, eval_cfg, log)
+    n_sensors = get_task(cfg.task).num_tactile
+    rows: list[dict[str, Any]] = []
+    try:
+        for path in checkpoints:
+            policy = checked_policy(cfg, path, device_info["device"])
+            step = int(path.stem.split("_")[1])
+            for condition, env in envs.items():
+                for k in range(episodes):
+                    seed = episode_seed(eval_cfg.seed, cfg.seed, condition, k)
+                    ep = video.record_episode(policy, env, seed, eval_cfg.deterministic)
+                    title = f"{cfg.run_id}  step {step}  {condition} #{k}"
+                    file = video.write_mp4(out_dir / f"step_{step}" / f"{condition}_ep{k}.mp4",
+                                           video.episode_frames(ep, n_sensors, title))
+                    rows.append({"checkpoint_step": step, "condition": condition, "episode": k,
+                                 "episode_seed": seed, "return": ep.total, "success": ep.success,
+                                 "length": len(ep.rewards), "frames": len(ep.images),
+                                 "file": str(file.relative_to(run_dir))})
+                    print(f"{cfg.run_id} step {step} {condition} #{k}: return {ep.total:.4g}, "
+                          f"success {ep.success} -> {file}", file=log)
+    finally:
+        for env in envs.values():
+            env.close()
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, video.INDEX_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    index = out_dir / video.INDEX_FILE
+    atomic_write_text(index, buffer.getvalue())
+    return index
+
+
+def record_videos(spec: Spec, runs: list[RunConfig], results_root: str | Path, episodes: int) -> list[Path]:
+    """:func:`record_run_videos` for each run; failures are collected, as in :func:`evaluate_spec`."""
+    eval_cfg, written, errors = spec_eval_config(spec), [], []
+    resolve_device(eval_cfg.device, "eval.device")
+    for i, cfg in enumerate(runs, 1):
+        print(f"[{i}/{len(runs)}] videos of {cfg.run_id}", file=sys.stderr)
+        try:
+            written.append(record_run_videos(cfg, cfg.run_dir(results_root), eval_cfg, episodes))
+        except EvalError as err:
+            errors.append(str(err))
+    if errors:
+        raise EvalError("; ".join(errors))
+    return written
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--skip-evaluated", action="store_true",
+                        help="skip runs whose eval.json matches the current config and eval block")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m m3l.evaluate", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_spec_arguments(parser)
+    parser.add_argument("--run", action="append", metavar="ID", help="task/method/seedK; repeatable")
+    parser.add_argument("--results-root", type=Path, default=Path("results"),
+                        help="where run directories live (default: results)")
+    add_arguments(parser)
+    parser.add_argument("--video", type=int, metavar="N", default=None,
+                        help="instead of evaluating, record the first N evaluation episodes of every "
+                             "checkpoint and condition as MP4 into RUN_DIR/videos/ (m3l.evaluation.video)")
+    args = parser.parse_intermixed_args(argv)
+    if args.video is not None and args.video < 1:
+        parser.error("--video N needs N >= 1")
+    try:
+        if not args.spec.is_file():
+            raise SpecError(f"spec file {args.spec} does not exist")
+        spec = load_spec(args.spec, args.overrides)
+        runs = select(spec.runs(), args.run)
+        if args.video is not None:
+            record_videos(spec, runs, args.results_root, args.video)
+        else:
+            evaluate_spec(spec, runs, args.results_root, args.skip_evaluated)
+    except (SpecError, DeviceError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except EvalError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_EVAL
+    except KeyboardInterrupt:
+        print(INTERRUPTED, file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,284 @@
+"""From a spec's results tree to the paper's tables, claims and figures.
+
+    python -m m3l.report SPEC [--results-root results] [--figures-dir DIR] [--stage STAGE] [--figure NAME]
+
+Stages (default ``all``, in this order):
+
+* ``aggregate``: every run's ``eval.csv`` and ``train_log.csv`` ->
+  ``results/<experiment>/summary.csv`` (mean +- s.e. over seeds of per-seed means, the paper's
+  statistic), ``robust.csv`` (rliable IQM/mean with stratified-bootstrap CIs and probability of
+  improvement), ``curves.csv`` (learning curves on a common step grid) and ``auc.csv`` (per-seed
+  normalised area under the success curve). A run without ``eval.csv`` is an error naming it, and
+  so is a run whose stored config differs from the spec's (``stale (differs: FIELD)``, as
+  ``m3l.run --dry-run`` says).
+* ``claims``: ``results/<experiment>/claims.md``, the paper's section 6 claims checked with the
+  rule of :mod:`m3l.tables.claims`; the frame-stack claim reads the frame-stack experiment's tables.
+* ``figures``: PDFs under ``<figures dir>/<experiment>/`` (the figures dir is ``--figures-dir``,
+  else the spec's ``report.figures_dir``, default ``figures``): ``learning_curves``,
+  ``generalization``, ``baselines``, ``frame_stack``, ``mae_reconstruction`` and those env figures
+  of :mod:`m3l.figures.envs` that show one of the spec's tasks. One folder per experiment, so that
+  no experiment's figure can overwrite another's or stand in for it as a Snakemake target.
+  ``--figure NAME`` builds one (the Snakefile does this).
+
+The spec's ``report:`` block (:class:`ReportConfig`) names the frame-stack experiment's spec
+(``frame_stack_spec``, relative to the spec file) whose results feed ``frame_stack.pdf`` and
+claim (e); without one, the figure uses this spec's own runs (whatever k they have).
+Every plot is a function of the CSVs above, so figures can be restyled without rerunning anything.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from m3l.runs.checkpoint import list_checkpoints
+from m3l.spec.schema import ENV_FIGURE_NAMES, MAEFigureConfig, ReportConfig, RunConfig, Spec, SpecError  # noqa: F401
+from m3l.spec.load import add_spec_arguments, load_spec
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+RESULT_FIGURES = ("learning_curves", "generalization", "baselines", "frame_stack", "mae_reconstruction")
+TABLES = ("summary.csv", "robust.csv", "curves.csv", "auc.csv")
+
+
+class ReportError(RuntimeError):
+    """Missing results; the message names the runs and files."""
+
+
+def report_config(spec: Spec) -> ReportConfig:
+    return getattr(spec, "report", None) or ReportConfig()
+
+
+def experiment_dir(spec: Spec, results_root: str | Path) -> Path:
+    return Path(results_root) / spec.experiment
+
+
+def frame_stack_spec_path(spec: Spec, spec_path: str | Path) -> Path | None:
+    rel = report_config(spec).frame_stack_spec
+    if rel is None:
+        return None
+    path = Path(spec_path).parent / rel
+    if not path.is_file():
+        raise ReportError(f"{spec_path}: report.frame_stack_spec {rel!r} -> {path} does not exist")
+    return path
+
+
+def mae_run(spec: Spec) -> RunConfig | None:
+    """The run whose newest checkpoint draws Fig. 10, or None when the spec has no MAE run."""
+    mc = report_config(spec).mae
+    task = mc.task or spec.tasks[0]
+    seed = mc.seed if mc.seed is not None else spec.seed_list[0]
+    candidates = [r for r in spec.runs() if r.task == task and r.method == mc.method and r.seed == seed]
+    return candidates[-1] if candidates else None
+
+
+# --- aggregate --------------------------------------------------------------------------------------
+
+def refuse_stale_runs(spec: Spec, results_root: str | Path, runs: list[RunConfig] | None = None) -> None:
+    """Tables built from a run trained with another config would report numbers of an experiment
+    nobody asked for under this spec's name; the verdict is ``m3l.run --dry-run``'s."""
+    from m3l.runs.cost import run_state  # noqa: PLC0415 (the Snakefile imports this module; keep that cheap)
+
+    stale = [(cfg, st) for cfg in (spec.runs() if runs is None else runs)
+             if (st := run_state(cfg, cfg.run_dir(results_root), count_steps=False)).status == "stale"]
+    if stale:
+        raise ReportError(
+            f"experiment {spec.experiment}: {len(stale)} run(s) bound to another config than the spec's: "
+            + "; ".join(f"{cfg.run_id} ({cfg.run_dir(results_root)}): {st}" for cfg, st in stale[:10])
+            + (" ..." if len(stale) > 10 else "")
+            + ". Retrain them (python -m m3l.run SPEC --archive-stale), or use another experiment name "
+              "or results root")
+
+
+def _eval_files(spec: Spec, results_root: str | Path) -> list[Path]:
+    files, missing = [], []
+    for cfg in spec.runs():
+        path = cfg.run_dir(results_root) / "eval.csv"
+        (files if path.is_file() else missing).append(path if path.is_file() else cfg.run_id)
+    if missing:
+        raise ReportError(f"experiment {spec.experiment}: {len(missing)} run(s) not evaluated "
+                          f"(no eval.csv): {', '.join(map(str, missing[:10]))}"
+                          f"{' ...' if len(missing) > 10 else ''}; run python -m m3l.run SPEC --stage eval")
+    return files
+
+
+def _train_log_identities(spec: Spec, results_root: str | Path) -> dict[Path, dict]:
+    out, missing = {}, []
+    for cfg in spec.runs():
+        log = cfg.run_dir(results_root) / "train_log.csv"
+        if log.is_file():
+            out[log] = {"task": cfg.task, "method": cfg.method, "seed": cfg.seed,
+                        "frame_stack": cfg.train.frame_stack}
+        else:
+            missing.append(cfg.run_id)
+    if missing:
+        raise ReportError(f"experiment {spec.experiment}: no train_log.csv for {', '.join(missing[:10])}")
+    return out
+
+
+def aggregate(spec: Spec, results_root: str | Path = "results") -> dict[str, Path]:
+    """Write summary/robust/curves/auc CSVs of ``spec`` under results/<experiment>/."""
+    from m3l.tables import aggregate as ag  # noqa: PLC0415
+
+    refuse_stale_runs(spec, results_root)
+    rc, out_dir = report_config(spec), experiment_dir(spec, results_root)
+    evals = ag.load_eval(_eval_files(spec, results_root))
+    logs = ag.load_train_logs(_train_log_identities(spec, results_root))
+    paths = {
+        "summary.csv": ag.write_summary(ag.summarize(evals), spec.experiment, results_root),
+        "robust.csv": ag.write_robust(ag.robust_stats(evals, reps=rc.bootstrap_reps), spec.experiment,
+                                      results_root),
+        "curves.csv": ag._write_csv(ag.learning_curves(logs, rc.curve_bins), out_dir / "curves.csv"),
+        "auc.csv": ag._write_csv(ag.area_under_curve(logs), out_dir / "auc.csv"),
+    }
+    return paths
+
+
+def _read(path: Path) -> pd.DataFrame:
+    import pandas as pd  # noqa: PLC0415 (the Snakefile imports this module; keep that cheap)
+
+    if not path.is_file():
+        raise ReportError(f"{path} does not exist; run python -m m3l.report SPEC --stage aggregate first")
+    df = pd.read_csv(path)
+    if "frame_stack" in df:
+        df["frame_stack"] = df["frame_stack"].astype("Int64")
+    return df
+
+
+def claims(spec: Spec, spec_path: str | Path, results_root: str | Path = "results") -> Path:
+    from m3l.tables.claims import check_claims, write_claims_md  # noqa: PLC0415
+
+    base = experiment_dir(spec, results_root)
+    fs_summary = fs_auc = None
+    fs_path = frame_stack_spec_path(spec, spec_path)
+    if fs_path is not None:
+
+        fs_dir = experiment_dir(load_spec(fs_path), results_root)
+        fs_summary, fs_auc = _read(fs_dir / "summary.csv"), _read(fs_dir / "auc.csv")
+    found = check_claims(_read(base / "summary.csv"), _read(base / "robust.csv"), _read(base / "auc.csv"),
+                         frame_stack_auc=fs_auc, frame_stack_summary=fs_summary)
+    return write_claims_md(found, base / "claims.md")
+
+
+# --- figures ----------------------------------------------------------------------------------------
+
+def figures_dir(spec: Spec, override: str | Path | None = None) -> Path:
+    """``<override or report.figures_dir>/<experiment>``: the figures dir is a parent shared by
+    experiments, and each writes only into its own folder."""
+    parent = Path(override) if override is not None else Path(report_config(spec).figures_dir)
+    return parent / spec.experiment
+
+
+def figure_names(spec: Spec) -> list[str]:
+    from m3l.figures.envs import env_figures_for  # noqa: PLC0415
+
+    return [*RESULT_FIGURES, *env_figures_for(spec.tasks, report_config(spec).env_figures)]
+
+
+def make_figure(name: str, spec: Spec, spec_path: str | Path, results_root: str | Path = "results",
+                out_dir: str | Path | None = None) -> Path:
+    """Build one figure of the spec into the figures directory; returns the PDF's path."""
+    from m3l.figures import results as rf  # noqa: PLC0415
+
+    rc, out = report_config(spec), figures_dir(spec, out_dir)
+    base = experiment_dir(spec, results_root)
+    if name == "learning_curves":
+        fig = rf.plot_learning_curves(_read(base / "curves.csv"))
+        rf.save_png(fig, out / f"{name}.png")  # the one figure users open first: also a PNG
+    elif name == "generalization":
+        fig = rf.plot_generalization(_read(base / "summary.csv"), metric=rc.metric)
+    elif name == "baselines":
+        fig = rf.plot_baselines(_read(base / "curves.csv"), metric="success_rate" if rc.metric == "success"
+                                else "ep_return_mean")
+    elif name == "frame_stack":
+        fs_path = frame_stack_spec_path(spec, spec_path)
+        if fs_path is not None:
+
+            fs_spec = load_spec(fs_path)
+            base, task, method = experiment_dir(fs_spec, results_root), fs_spec.tasks[0], fs_spec.methods[0]
+        else:
+            task = "insertion" if "insertion" in spec.tasks else spec.tasks[0]
+            method = "m3l" if "m3l" in spec.methods else spec.methods[0]
+        fig = rf.plot_frame_stack(_read(base / "curves.csv"), task=task, method=method,
+                                  metric="success_rate" if rc.metric == "success" else "ep_return_mean")
+    elif name == "mae_reconstruction":
+        return _mae_figure(spec, results_root, out)
+    elif name in ENV_FIGURE_NAMES:
+        from m3l.figures.envs import make_env_figure  # noqa: PLC0415
+
+        return make_env_figure(name, out, rc.env_pad_resolution, tasks=spec.tasks)
+    else:
+        raise ReportError(f"unknown figure {name!r}; choose from {figure_names(spec)}")
+    return rf.save_pdf(fig, out / f"{name}.pdf")
+
+
+def _mae_figure(spec: Spec, results_root: str | Path, out: Path) -> Path:
+    from m3l.figures.mae import mae_reconstruction  # noqa: PLC0415
+
+    cfg = mae_run(spec)
+    if cfg is None:
+        mc = report_config(spec).mae
+        raise ReportError(f"report.mae: no run {mc.task or spec.tasks[0]}/{mc.method}/seed"
+                          f"{mc.seed if mc.seed is not None else spec.seed_list[0]} in this spec")
+    refuse_stale_runs(spec, results_root, [cfg])
+    found = list_checkpoints(cfg.run_dir(results_root))
+    if not found:
+        raise ReportError(f"run {cfg.run_id}: no checkpoints in {cfg.run_dir(results_root) / 'checkpoints'}")
+    return mae_reconstruction(found[-1], out / "mae_reconstruction.pdf", report_config(spec).mae.samples)
+
+
+# --- CLI --------------------------------------------------------------------------------------------
+
+def report(spec_path: str | Path, results_root: str | Path = "results", out_dir: str | Path | None = None,
+           stages: tuple[str, ...] = ("aggregate", "claims", "figures"),
+           only: list[str] | None = None, overrides: list[str] | None = None) -> list[Path]:
+
+    spec = load_spec(spec_path, overrides)
+    written: list[Path] = []
+    if "aggregate" in stages:
+        written += aggregate(spec, results_root).values()
+        fs_path = frame_stack_spec_path(spec, spec_path)
+        # A full report also aggregates the frame-stack experiment; ``--stage aggregate`` (one
+        # Snakemake job per experiment) writes only this spec's tables.
+        if fs_path is not None and "claims" in stages and not only:
+            written += aggregate(load_spec(fs_path), results_root).values()
+    if "claims" in stages:
+        written.append(claims(spec, spec_path, results_root))
+    if "figures" in stages:
+        for name in only or figure_names(spec):
+            written.append(make_figure(name, spec, spec_path, results_root, out_dir))
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+
+    parser = argparse.ArgumentParser(prog="python -m m3l.report", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_spec_arguments(parser)
+    parser.add_argument("--results-root", type=Path, default=Path("results"),
+                        help="where run directories live (default: results)")
+    parser.add_argument("--figures-dir", type=Path, default=None, help="parent of the experiment's figure folder "
+                        "(figures land in DIR/<experiment>/); default: the spec's report.figures_dir")
+    parser.add_argument("--stage", choices=("all", "aggregate", "claims", "figures"), default="all",
+                        help="aggregate: the tidy tables; claims: the paper's claims checked on them; figures: "
+                             "every figure; all (default): the three in that order")
+    parser.add_argument("--figure", action="append", metavar="NAME", choices=[*RESULT_FIGURES, *ENV_FIGURE_NAMES],
+                        help="only these figures (repeatable); one of: " + ", ".join([*RESULT_FIGURES, *ENV_FIGURE_NAMES]))
+    args = parser.parse_intermixed_args(argv)
+    stages = ("aggregate", "claims", "figures") if args.stage == "all" else (args.stage,)
+    try:
+        if not args.spec.is_file():
+            raise SpecError(f"spec file {args.spec} does not exist")
+        for path in report(args.spec, args.results_root, args.figures_dir, stages, args.figure, args.overrides):
+            print(path)
+    except (SpecError, ReportError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
