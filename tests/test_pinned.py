@@ -18,7 +18,7 @@ import torch
 import yaml
 from conftest import TINY_MODEL
 
-from m3l.checkpoint import (
+from m3l.runs.checkpoint import (
     FORMAT,
     LEGACY_FORMAT,
     REQUIRED,
@@ -27,10 +27,10 @@ from m3l.checkpoint import (
     list_checkpoints,
     load_checkpoint,
 )
-from m3l.config import CONDITIONS, config_hash
-from m3l.evaluate import COLUMNS, EVAL_FILE, PROVENANCE_FILE, episode_seed, evaluate_run, spec_hash
-from m3l.spec import load_spec, parse_spec
-from m3l.train import LOG_COLUMNS, RECORD_KEYS, derived_seed, train_run
+from m3l.spec.schema import CONDITIONS, config_hash
+from m3l.evaluation.evaluate import COLUMNS, EVAL_FILE, PROVENANCE_FILE, episode_seed, evaluate_run, spec_hash
+from m3l.spec.load import load_spec, parse_spec
+from m3l.runs.train import LOG_COLUMNS, RECORD_KEYS, derived_seed, train_run
 
 EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
 
