@@ -47,7 +47,10 @@ EVAL_COLUMNS: dict[str, str] = {
     "success": "bool",
     "length": "int",
 }
-OPTIONAL_ID_COLUMNS: tuple[str, ...] = ("experiment", "frame_stack")
+# ``variant`` is the spec's variant name (run dirs <task>/<method>/<variant>/seed<k>): eval.csv
+# and train_log.csv do not record it, so m3l.report passes it per file; a variant-free spec's
+# tables have no such column.
+OPTIONAL_ID_COLUMNS: tuple[str, ...] = ("experiment", "frame_stack", "variant")
 # Per-episode quantities summarised over seeds; the output columns are <name>_mean/_se.
 EVAL_METRICS: tuple[str, ...] = ("success", "return", "length")
 
@@ -56,26 +59,35 @@ TRAIN_LOG_COLUMNS: tuple[str, ...] = ("env_steps", "ep_return_mean", "success_ra
 CURVE_METRICS: tuple[str, ...] = ("success_rate", "ep_return_mean")
 # Column names of m3l.train's train_log.csv that mean the same as ours.
 TRAIN_LOG_ALIASES: dict[str, str] = {"episode_return": "ep_return_mean"}
-# Files in a run directory that may carry its identity (task, method, seed, frame_stack).
+# Files in a run directory that may carry its identity (task, method, seed, frame_stack, variant).
 RUN_META_FILES: tuple[str, ...] = ("run.json", "spec.json", "config.json")
 
 # ---------------------------------------------------------------------------------------------
 # loading
 
 
-def load_eval(paths: Iterable[str | os.PathLike] | str | os.PathLike) -> pd.DataFrame:
+def load_eval(
+    paths: Iterable[str | os.PathLike] | Mapping[str | os.PathLike, Mapping] | str | os.PathLike,
+) -> pd.DataFrame:
     """Concatenate per-episode ``eval.csv`` files, failing loudly on anything malformed.
 
-    A directory stands for its ``eval.csv``. Schema errors name the offending file, because with
-    75+ runs "column missing" alone is useless. Duplicate episodes (the same file listed twice, or
-    a rerun appended to an old file) raise instead of silently double-weighting a seed.
+    A directory stands for its ``eval.csv``. A ``{path: identity}`` mapping adds what the rows
+    do not say to every row of that file, e.g. ``{"variant": "near"}`` (an identity value of None
+    adds nothing); it must agree with any column the file already has. Schema errors name the
+    offending file, because with 75+ runs "column missing" alone is useless. Duplicate episodes
+    (the same file listed twice, or a rerun appended to an old file) raise instead of silently
+    double-weighting a seed; runs of different variants are different runs.
     """
-    files = _as_files(paths, "eval.csv")
-    frames = [_read_eval_file(f) for f in files]
+    if isinstance(paths, Mapping):
+        items = [(f, dict(ident)) for p, ident in paths.items() for f in _as_files([p], "eval.csv")]
+    else:
+        items = [(f, {}) for f in _as_files(paths, "eval.csv")]
+    frames = [_read_eval_file(f, ident) for f, ident in items]
     df = pd.concat(frames, ignore_index=True)
     df = _harmonise_optional_ids(df)
     key = _present(df, ("experiment",)) + ["task", "method", "seed", "checkpoint_step",
-                                          "condition", "episode"] + _present(df, ("frame_stack",))
+                                          "condition", "episode"] + _present(df, ("frame_stack",
+                                                                                  "variant"))
     dup = df.duplicated(key, keep=False)
     if dup.any():
         example = df.loc[dup, key].iloc[0].to_dict()
@@ -90,10 +102,16 @@ def _read_csv(path: Path) -> pd.DataFrame:
         raise ValueError(f"{path}: empty file") from err
 
 
-def _read_eval_file(path: Path) -> pd.DataFrame:
+def _read_eval_file(path: Path, explicit: dict | None = None) -> pd.DataFrame:
     df = _read_csv(path)
     _require_columns(df, EVAL_COLUMNS, path)
     df = df.copy()
+    for key, value in (explicit or {}).items():
+        if value is None:
+            continue
+        if key in df and not (df[key].astype(str) == str(value)).all():
+            raise ValueError(f"{path}: column {key!r} disagrees with the run's {key} {value!r}")
+        df[key] = value
     for col, kind in EVAL_COLUMNS.items():
         df[col] = _coerce(df[col], kind, col, path)
     bad = ~df["condition"].isin(CONDITIONS)
@@ -102,7 +120,14 @@ def _read_eval_file(path: Path) -> pd.DataFrame:
                          f"got {sorted(df.loc[bad, 'condition'].unique())}")
     if "frame_stack" in df:
         df["frame_stack"] = _coerce(df["frame_stack"], "int", "frame_stack", path)
+    if "variant" in df:
+        df["variant"] = _names(df["variant"])
     return df
+
+
+def _names(col: pd.Series) -> pd.Series:
+    """Variant names as strings, a missing one left missing (not the string "nan")."""
+    return col.astype(object).where(col.isna(), col.astype(str))
 
 
 def _coerce(col: pd.Series, kind: str, name: str, path: Path) -> pd.Series:
@@ -131,7 +156,8 @@ def _to_bool(col: pd.Series) -> pd.Series:
 
 
 def _harmonise_optional_ids(df: pd.DataFrame) -> pd.DataFrame:
-    """Files that lack ``frame_stack`` get <NA>, kept as its own group, never guessed."""
+    """Files that lack ``frame_stack`` (or ``variant``) get <NA>, kept as its own group, never
+    guessed."""
     if "frame_stack" in df:
         df["frame_stack"] = df["frame_stack"].astype("Int64")
     return df
@@ -142,7 +168,7 @@ def load_train_logs(
 ) -> pd.DataFrame:
     """Stack ``train_log.csv`` files, tagging each row with the run it came from.
 
-    A run's identity (task, method, seed, optionally frame_stack/experiment) comes, in order of
+    A run's identity (task, method, seed, optionally frame_stack/experiment/variant) comes, in order of
     precedence, from the mapping value when ``runs`` is a ``{path: identity}`` mapping, then from
     a metadata file next to the log (``RUN_META_FILES``), then from columns already in the CSV.
     Directory names are never parsed: they are hashes and layouts that may change.
@@ -168,13 +194,15 @@ def _read_train_log(path: Path, explicit: dict) -> pd.DataFrame:
                          f"{'/'.join(RUN_META_FILES)} next to it, as columns, or in a mapping")
     out = df[list(TRAIN_LOG_COLUMNS)].astype(float)
     for key in (*OPTIONAL_ID_COLUMNS, *RUN_ID_COLUMNS):
-        if key in ident:
+        if ident.get(key) is not None:
             out.insert(0, key, ident[key])
     out["seed"] = out["seed"].astype("int64")
     out["task"] = out["task"].astype(str)
     out["method"] = out["method"].astype(str)
     if "frame_stack" in out:
         out["frame_stack"] = out["frame_stack"].astype("int64")
+    if "variant" in out:
+        out["variant"] = _names(out["variant"])
     return out
 
 
@@ -229,7 +257,7 @@ def _present(df: pd.DataFrame, columns: Iterable[str]) -> list[str]:
 
 def group_keys(df: pd.DataFrame, *, condition: bool = True) -> list[str]:
     """The columns that identify one bar (or curve) of a figure, in display order."""
-    keys = _present(df, ("experiment",)) + ["task", "method"]
+    keys = _present(df, ("experiment",)) + ["task", "method"] + _present(df, ("variant",))
     if condition:
         keys.append("condition")
     return keys + _present(df, ("frame_stack",))
@@ -264,9 +292,9 @@ def mean_se_over_seeds(per_seed: pd.DataFrame, keys: Sequence[str],
 
 
 def summarize(eval_df: pd.DataFrame) -> pd.DataFrame:
-    """The paper's Fig. 5 numbers for each task x method x condition (x frame_stack).
+    """The paper's Fig. 5 numbers for each task x method (x variant) x condition (x frame_stack).
 
-    Output columns: [experiment], task, method, condition, [frame_stack], n_seeds,
+    Output columns: [experiment], task, method, [variant], condition, [frame_stack], n_seeds,
     n_checkpoints (fewest of any seed), n_episodes (all seeds), then success/return/length
     ``_mean`` and ``_se``. ``n_checkpoints`` is reported so that a seed evaluated on fewer than
     the 4 last checkpoints is visible in the table rather than silently averaged.
@@ -294,7 +322,8 @@ def _write_csv(df: pd.DataFrame, path: Path) -> Path:
 
 
 def _sort_rows(df: pd.DataFrame) -> pd.DataFrame:
-    """Tasks and methods in the paper's order (unknown names last, as they came).
+    """Tasks and methods in the paper's order (unknown names last, as they came), variants by
+    name (a row without one last).
 
     Also gives ``frame_stack`` back its nullable integer type, which groupby keys and row dicts
     turn into floats.
@@ -303,7 +332,7 @@ def _sort_rows(df: pd.DataFrame) -> pd.DataFrame:
         df = df.assign(frame_stack=df["frame_stack"].astype("Int64"))
     def rank(order):
         return lambda s: s.map({v: i for i, v in enumerate(order)}).fillna(len(order))
-    by = [c for c in ("experiment", "task", "method", "condition", "frame_stack") if c in df]
+    by = [c for c in ("experiment", "task", "method", "variant", "condition", "frame_stack") if c in df]
     keyfuncs = {"task": rank(TASKS), "method": rank(METHODS), "condition": rank(CONDITIONS)}
     df = df.sort_values(by=by, key=lambda s: keyfuncs.get(s.name, lambda x: x)(s), kind="stable")
     return df.reset_index(drop=True)
@@ -426,8 +455,8 @@ def robust_stats(eval_df: pd.DataFrame, *, reps: int = 2000, confidence: float =
 
     Probability of improvement compares ``reference`` with every other method, and each
     ``extra_pairs`` (method, baseline), pooling the tasks both methods have, per condition (and
-    experiment/frame_stack when present). Rows are long/tidy with columns
-    [experiment], condition, [frame_stack], then ``ROBUST_COLUMNS``; for "poi" rows ``task``
+    experiment/variant/frame_stack when present). Rows are long/tidy with columns
+    [experiment], [variant], condition, [frame_stack], then ``ROBUST_COLUMNS``; for "poi" rows ``task``
     lists the pooled tasks joined by "+" and ``n_seeds`` is the smallest seed count involved.
     ``seed`` fixes the bootstrap so robust.csv is reproducible.
     """
@@ -530,7 +559,7 @@ def learning_curves(train_df: pd.DataFrame, bins: int | Sequence[float] = 100, *
     task (``bins`` points spanning all that task's runs, or explicit steps). A seed contributes
     only inside its own logged range: no extrapolation, so a shorter run lowers ``n_seeds`` at
     the tail instead of inventing data. Output columns: [experiment], task, method,
-    [frame_stack], metric, env_steps, mean, se, n_seeds.
+    [variant], [frame_stack], metric, env_steps, mean, se, n_seeds.
     """
     long = _long_curves(train_df, metrics)
     keys = _run_keys(train_df)
@@ -578,7 +607,7 @@ def area_under_curve(train_df: pd.DataFrame, *, metrics: Sequence[str] = ("succe
     means "60 % success on average during training"). Runs of one task are integrated over the
     same span, by default the steps every run of that task covers (latest start to earliest
     end), so a longer run is not credited for steps others never took. Output columns:
-    [experiment], task, method, [frame_stack], seed, metric, auc, step_lo, step_hi.
+    [experiment], task, method, [variant], [frame_stack], seed, metric, auc, step_lo, step_hi.
     """
     long = _long_curves(train_df, metrics)
     keys = _run_keys(train_df)
@@ -608,6 +637,6 @@ def _normalised_area(run: pd.DataFrame, lo: float, hi: float) -> dict:
 
 def summarize_auc(auc: pd.DataFrame) -> pd.DataFrame:
     """Mean +- s.e. over seeds of per-seed AUCs: columns [experiment], task, method,
-    [frame_stack], metric, n_seeds, auc_mean, auc_se."""
+    [variant], [frame_stack], metric, n_seeds, auc_mean, auc_se."""
     keys = [k for k in _run_keys(auc) if k != "seed"] + ["metric"]
     return mean_se_over_seeds(auc, keys, ["auc"])

@@ -14,10 +14,15 @@ Verdict rule for "A beats B" (documented again at the top of claims.md):
 Claims over several comparisons (every task; every representation method) are *supported* when
 all parts are, *not supported* when any part is, and *inconclusive* otherwise. Each part is
 also listed, so a partial reproduction is visible.
+
+A spec's variants are different settings, so the claims never pool them: where the tables hold
+several variants (outside the frame-stack values that claim (e) compares), each claim is checked
+within each variant, with ids such as ``a[near]`` and ``a[near].insertion``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from collections.abc import Iterable, Sequence
@@ -221,6 +226,45 @@ def _sample_efficiency(auc_summary, tasks, metric) -> Claim:
                          "comparisons supported (the paper says 'typically')", parts=parts)
 
 
+def _frame_stack_claims(auc_summary, summary, task, metric) -> list[Claim]:
+    """Claim (e), within each variant when several variants share a k (a sweep of something
+    else); the frame-stack ablation's own variants are its k values and stay one claim."""
+    by_auc = _select(auc_summary, task=task, method="m3l", metric=metric)
+    table = by_auc if "frame_stack" in by_auc and len(by_auc) else \
+        _select(summary, task=task, method="m3l", condition="train")
+    shared = ("frame_stack" in table and "variant" in table
+              and table.drop_duplicates(["frame_stack", "variant"]).duplicated("frame_stack").any())
+    if not shared:
+        return [_frame_stack(auc_summary, summary, task, metric)]
+    return [_tagged(_frame_stack(_of_variant(auc_summary, v), _of_variant(summary, v), task, metric), v)
+            for v in _variants(table)]
+
+
+def _variants(*tables: pd.DataFrame | None) -> list[str | None]:
+    """The variants in ``tables`` (as ordered there), or [None] for none or one: nothing to split."""
+    names: list[str] = []
+    for table in tables:
+        if table is not None and "variant" in table:
+            names += [v for v in pd.unique(table["variant"].dropna()) if v not in names]
+    return names if len(names) > 1 else [None]
+
+
+def _of_variant(table: pd.DataFrame | None, variant: str | None) -> pd.DataFrame | None:
+    if variant is None or table is None or "variant" not in table:
+        return table
+    return table[table["variant"] == variant]
+
+
+def _tagged(claim: Claim, variant: str | None) -> Claim:
+    """``claim`` as checked within ``variant``: ids a[v], a[v].door; the statement names it."""
+    if variant is None:
+        return claim
+    head, dot, rest = claim.id.partition(".")
+    return dataclasses.replace(claim, id=f"{head}[{variant}]{dot}{rest}",
+                               statement=f"{claim.statement} (variant {variant})",
+                               parts=[_tagged(p, variant) for p in claim.parts])
+
+
 def _frame_stack(auc_summary, summary, task, metric, stacked=4, single=1) -> Claim:
     statement = f"{stacked} stacked frames beat {single} for M3L on {task}"
     by_auc = _select(auc_summary, task=task, method="m3l", metric=metric)
@@ -256,16 +300,18 @@ def check_claims(summary: pd.DataFrame | None, robust: pd.DataFrame | None = Non
     fs_auc = _as_auc_summary(frame_stack_auc) if frame_stack_auc is not None else auc_summary
     fs_summary = frame_stack_summary if frame_stack_summary is not None else summary
     summary, robust, auc_summary = map(_main_setting, (summary, robust, auc_summary))
-    return [
-        _across_tasks("a", "M3L generalizes better than vision_only on every task", summary,
-                      robust, "m3l", "vision_only", tasks, "test"),
-        _across_tasks("b", "M3L (vision policy) generalizes better than vision_only", summary,
-                      robust, "m3l_vision_policy", "vision_only", tasks, "test"),
-        _across_tasks("c", "Sequential trails M3L on door", summary, robust, "m3l",
-                      "sequential", ("door",), "test", show_poi=False),
-        _sample_efficiency(auc_summary, tasks, auc_metric),
-        _frame_stack(fs_auc, fs_summary, "insertion", auc_metric),
-    ]
+    found = []
+    for v in _variants(summary, robust, auc_summary):
+        s, r, a = (_of_variant(t, v) for t in (summary, robust, auc_summary))
+        found += [_tagged(c, v) for c in (
+            _across_tasks("a", "M3L generalizes better than vision_only on every task", s,
+                          r, "m3l", "vision_only", tasks, "test"),
+            _across_tasks("b", "M3L (vision policy) generalizes better than vision_only", s,
+                          r, "m3l_vision_policy", "vision_only", tasks, "test"),
+            _across_tasks("c", "Sequential trails M3L on door", s, r, "m3l",
+                          "sequential", ("door",), "test", show_poi=False),
+            _sample_efficiency(a, tasks, auc_metric))]
+    return found + _frame_stack_claims(fs_auc, fs_summary, "insertion", auc_metric)
 
 
 def _as_auc_summary(auc: pd.DataFrame | None) -> pd.DataFrame | None:
@@ -290,9 +336,10 @@ def write_claims_md(claims: Sequence[Claim], path: str | os.PathLike) -> Path:
              f"Rule: {RULE}", "",
              "| id | claim | statistic | numbers | verdict |",
              "|---|---|---|---|---|"]
+    top = {id(c) for c in claims}  # in bold; a part's id has a dot, a variant's name may too
     for c in flatten(claims):
         cells = (c.id, c.statement, c.statistic, c.numbers, f"**{c.verdict}**"
-                 if "." not in c.id else c.verdict)
+                 if id(c) in top else c.verdict)
         lines.append("| " + " | ".join(_cell(x) for x in cells) + " |")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -8,7 +8,8 @@ Stages (default ``all``, in this order):
   ``results/<experiment>/summary.csv`` (mean +- s.e. over seeds of per-seed means, the paper's
   statistic), ``robust.csv`` (rliable IQM/mean with stratified-bootstrap CIs and probability of
   improvement), ``curves.csv`` (learning curves on a common step grid) and ``auc.csv`` (per-seed
-  normalised area under the success curve). A run without ``eval.csv`` is an error naming it, and
+  normalised area under the success curve). A spec with ``variants`` gets a ``variant`` column in
+  each, so every variant has its own rows. A run without ``eval.csv`` is an error naming it, and
   so is a run whose stored config differs from the spec's (``stale (differs: FIELD)``, as
   ``m3l.run --dry-run`` says).
 * ``claims``: ``results/<experiment>/claims.md``, the paper's section 6 claims checked with the
@@ -93,11 +94,20 @@ def refuse_stale_runs(spec: Spec, results_root: str | Path, runs: list[RunConfig
               "or results root")
 
 
-def _eval_files(spec: Spec, results_root: str | Path) -> list[Path]:
-    files, missing = [], []
+def _run_identity(cfg: RunConfig) -> dict:
+    """What a run's files do not say about it: its variant (none for a variant-free spec, whose
+    tables therefore have no ``variant`` column)."""
+    return {"variant": cfg.variant} if cfg.variant is not None else {}
+
+
+def _eval_files(spec: Spec, results_root: str | Path) -> dict[Path, dict]:
+    files, missing = {}, []
     for cfg in spec.runs():
         path = cfg.run_dir(results_root) / "eval.csv"
-        (files if path.is_file() else missing).append(path if path.is_file() else cfg.run_id)
+        if path.is_file():
+            files[path] = _run_identity(cfg)
+        else:
+            missing.append(cfg.run_id)
     if missing:
         raise ReportError(f"experiment {spec.experiment}: {len(missing)} run(s) not evaluated "
                           f"(no eval.csv): {', '.join(map(str, missing[:10]))}"
@@ -111,7 +121,7 @@ def _train_log_identities(spec: Spec, results_root: str | Path) -> dict[Path, di
         log = cfg.run_dir(results_root) / "train_log.csv"
         if log.is_file():
             out[log] = {"task": cfg.task, "method": cfg.method, "seed": cfg.seed,
-                        "frame_stack": cfg.train.frame_stack}
+                        "frame_stack": cfg.train.frame_stack, **_run_identity(cfg)}
         else:
             missing.append(cfg.run_id)
     if missing:
@@ -142,7 +152,7 @@ def _read(path: Path) -> pd.DataFrame:
 
     if not path.is_file():
         raise ReportError(f"{path} does not exist; run python -m m3l.report SPEC --stage aggregate first")
-    df = pd.read_csv(path)
+    df = pd.read_csv(path, dtype={"variant": str})  # a variant named 007 stays 007
     if "frame_stack" in df:
         df["frame_stack"] = df["frame_stack"].astype("Int64")
     return df

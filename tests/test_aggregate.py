@@ -261,3 +261,63 @@ def test_frame_stack_stays_an_integer_through_every_table():
 def test_robust_stats_of_nothing_is_an_empty_table():
     out = ag.robust_stats(episodes().iloc[0:0], reps=10)
     assert out.empty and list(out.columns) == ["condition", *ag.ROBUST_COLUMNS]
+
+
+# --------------------------------------------------------------------------- variants
+
+
+def test_variants_differing_only_in_env_kwargs_get_their_own_rows(tmp_path):
+    """Two rungs of a ladder (results/<exp>/insertion/m3l/<variant>/seed0) differ only in env
+    kwargs: their rows carry the same task, method, seed and frame stack, so only the variant
+    the report passes per file tells them apart."""
+    runs = {"easy": (20, 5.0, [0, 0.5, 1.0]), "paper": (5, 1.0, [0, 0.1, 0.2])}
+    evals, logs = {}, {}
+    for variant, (k, ret, curve) in runs.items():
+        run = tmp_path / "ladder" / "insertion" / "m3l" / variant / "seed0"
+        evals[write_csv(episodes(successes_per_checkpoint=k, ret=ret, frame_stack=4), run / "eval.csv")] = \
+            {"variant": variant}
+        write_csv(log([0, 50, 100], curve).drop(columns=["task", "method", "seed"]), run / "train_log.csv")
+        logs[run] = {"task": "insertion", "method": "m3l", "seed": 0, "frame_stack": 4, "variant": variant}
+    with pytest.raises(ValueError, match="duplicate evaluation episodes"):
+        ag.load_eval(list(evals))  # without the variant they are one run twice
+
+    df = ag.load_eval(evals)
+    summary = ag.summarize(df)
+    assert list(summary.columns[:5]) == ["task", "method", "variant", "condition", "frame_stack"]
+    assert summary["variant"].tolist() == ["easy", "paper"]
+    assert summary["success_mean"].tolist() == pytest.approx([20 / 25, 5 / 25])
+    assert summary["return_mean"].tolist() == pytest.approx([5.0, 1.0])
+    assert (summary["n_seeds"] == 1).all() and (summary["n_episodes"] == 100).all()
+
+    robust = ag.robust_stats(df, reps=20)
+    assert list(robust.columns[:3]) == ["variant", "condition", "frame_stack"]
+    mean = robust.query("statistic == 'mean' and metric == 'success'")
+    assert dict(zip(mean["variant"], mean["estimate"])) == pytest.approx({"easy": 0.8, "paper": 0.2})
+
+    train = ag.load_train_logs(logs)
+    curves = ag.learning_curves(train, bins=3).query("metric == 'success_rate'")
+    assert curves.groupby("variant")["mean"].apply(list).to_dict() == {
+        "easy": pytest.approx([0, 0.5, 1.0]), "paper": pytest.approx([0, 0.1, 0.2])}
+    auc = ag.area_under_curve(train)
+    assert auc["variant"].tolist() == ["easy", "paper"]
+    assert auc["auc"].tolist() == pytest.approx([0.5, 0.1])
+    assert ag.summarize_auc(auc)["auc_mean"].tolist() == pytest.approx([0.5, 0.1])
+
+
+def test_a_variant_free_run_gets_no_variant_column_in_any_table(tmp_path):
+    paths = {write_csv(episodes(seed=s, frame_stack=4), tmp_path / f"s{s}" / "eval.csv"): {"variant": None}
+             for s in range(2)}
+    df = ag.load_eval(paths)  # an identity of None adds nothing
+    logs = ag.load_train_logs({write_csv(log([0, 10], [0, 1], seed=s), tmp_path / f"s{s}" / "train_log.csv"):
+                               {"frame_stack": 4, "variant": None} for s in range(2)})
+    auc = ag.area_under_curve(logs)
+    for table in (df, ag.summarize(df), ag.robust_stats(df, reps=10), logs,
+                  ag.learning_curves(logs, bins=3), auc, ag.summarize_auc(auc)):
+        assert "variant" not in table.columns
+
+
+def test_a_variant_given_for_a_file_must_agree_with_its_rows(tmp_path):
+    path = write_csv(episodes(variant="easy"), tmp_path / "eval.csv")
+    assert ag.load_eval({path: {"variant": "easy"}})["variant"].unique().tolist() == ["easy"]
+    with pytest.raises(ValueError, match=r"eval\.csv: column 'variant' disagrees"):
+        ag.load_eval({path: {"variant": "paper"}})

@@ -159,6 +159,37 @@ def test_frame_stack_claim_falls_back_to_final_success():
     assert "final success" in claims["e"].statistic
 
 
+def test_variants_are_checked_apart_never_pooled():
+    """A ladder: variants differing only in env settings are separate settings; each gets its
+    own claims, and the frame-stack ablation's variants (its k values) stay one claim (e)."""
+    easy = summary(paper_like()).assign(variant="easy")
+    hard_values = {k: (0.1, 0.02) if k[1] == "m3l" else v for k, v in paper_like().items()}
+    hard = summary(hard_values).assign(variant="hard")
+    claims = by_id(cl.check_claims(pd.concat([easy, hard])))
+    assert "a" not in claims
+    assert claims["a[easy]"].verdict == SUPPORTED and claims["a[hard]"].verdict == NOT_SUPPORTED
+    assert claims["a[hard].door"].statement == "m3l > vision_only on door (variant hard)"
+    assert "m3l 0.1 ± 0.02" in claims["a[hard].door"].numbers
+
+    ablation = pd.concat([auc_rows({("insertion", "m3l"): [0.6, 0.7, 0.65]}, frame_stack=4, variant="k4"),
+                          auc_rows({("insertion", "m3l"): [0.3, 0.35, 0.4]}, frame_stack=1, variant="k1")])
+    claims = by_id(cl.check_claims(None, frame_stack_auc=ablation))
+    assert claims["e"].verdict == SUPPORTED
+    ladder = pd.concat([auc_rows({("insertion", "m3l"): [0.6, 0.7]}, frame_stack=4, variant=v)
+                        for v in ("easy", "hard")])
+    claims = by_id(cl.check_claims(None, frame_stack_auc=ladder))
+    assert "e" not in claims and "no data for k=1" in claims["e[hard]"].numbers
+
+
+def test_variant_claims_are_bold_even_with_a_dot_in_the_name(tmp_path):
+    claims = cl.check_claims(pd.concat([summary(paper_like()).assign(variant=v) for v in ("v1.5", "v2")]))
+    text = cl.write_claims_md(claims, tmp_path / "claims.md").read_text()
+    assert "| a[v1.5] | M3L generalizes better than vision_only on every task (variant v1.5) |" in text
+    assert text.count("| **supported** |") == 6  # a, b, c in each variant
+    assert "| a[v1.5].door |" in text and "| a[v1.5].door | m3l > vision_only on door (variant v1.5) " \
+        "| test success | m3l 0.85" in text
+
+
 # --------------------------------------------------------------------------- end to end + md
 
 

@@ -22,8 +22,9 @@ def is_pdf(path) -> bool:
 
 @pytest.fixture(scope="module")
 def tree(tmp_path_factory):
-    """fake task x (m3l, vision_only) x 2 seeds, plus a frame-stack spec (k1, k4) x 2 seeds on
-    top of it through ``include``; trained and evaluated for real (tiny model, fake physics)."""
+    """fake task x (m3l, vision_only) x 2 seeds, plus a frame-stack spec (k1, k4) x 2 seeds and
+    a ladder-like spec (two variants that differ only in an env kwarg) x 1 seed on top of it
+    through ``include``; trained and evaluated for real (tiny model, fake physics)."""
     from conftest import TINY_MODEL  # noqa: PLC0415
 
     tmp = tmp_path_factory.mktemp("report")
@@ -37,8 +38,13 @@ def tree(tmp_path_factory):
         include="main.yaml", experiment="rep_fs", methods=["m3l"],
         variants={"k1": {"train": {"frame_stack": 1}}, "k4": {"train": {"frame_stack": 4}}},
         report=dict(frame_stack_spec=None))))
+    (tmp / "kw.yaml").write_text(yaml.safe_dump(dict(
+        include="main.yaml", experiment="rep_kw", methods=["m3l"], seeds=[0],
+        variants={"low": {"env": {"kwargs": {"pad_resolution": 8}}},
+                  "high": {"env": {"kwargs": {"pad_resolution": 32}}}},
+        report=dict(frame_stack_spec=None))))
     root = tmp / "results"
-    for name in ("main.yaml", "fs.yaml"):
+    for name in ("main.yaml", "fs.yaml", "kw.yaml"):
         assert run_main([str(tmp / name), "--stage", "all", "--results-root", str(root), "--no-progress"]) == 0
     return tmp, root
 
@@ -79,9 +85,37 @@ def test_report_writes_summary_robust_claims_and_figures(tree):
 
     claims = (root / "rep" / "claims.md").read_text()
     assert claims.startswith("# Claims") and "| a |" in claims and "| e |" in claims
+    for table in rp.TABLES:  # a variant-free spec's tables are what they were before variants
+        assert "variant" not in pd.read_csv(root / "rep" / table).columns, table
     for name in rp.RESULT_FIGURES:
         assert is_pdf(figs / "rep" / f"{name}.pdf"), name  # <figures dir>/<experiment>/
     assert not list(figs.glob("*.pdf"))
+
+
+def test_variants_differing_only_in_env_kwargs_are_reported_apart(tree):
+    """Same task, method, seed and frame stack: only the variant tells the runs apart, and each
+    gets its own rows in every table, with its own run's numbers."""
+    tmp, root = tree
+    figs = tmp / "kw_figs"
+    assert rp.main([str(tmp / "kw.yaml"), "--results-root", str(root), "--figures-dir", str(figs)]) == 0
+
+    summary = pd.read_csv(root / "rep_kw" / "summary.csv")
+    assert summary[["variant", "condition"]].values.tolist() == [
+        ["high", "train"], ["high", "test"], ["low", "train"], ["low", "test"]]
+    for variant in ("high", "low"):
+        own = pd.read_csv(root / "rep_kw" / "fake" / "m3l" / variant / "seed0" / "eval.csv")
+        for condition, rows in own.groupby("condition"):
+            row = summary[(summary["variant"] == variant) & (summary["condition"] == condition)].iloc[0]
+            assert row["n_episodes"] == len(rows) == 2 * 2
+            assert row["return_mean"] == pytest.approx(rows["return"].mean())
+            assert row["length_mean"] == pytest.approx(rows["length"].mean())
+    for table in ("robust.csv", "curves.csv", "auc.csv"):
+        assert set(pd.read_csv(root / "rep_kw" / table)["variant"]) == {"high", "low"}, table
+    auc = pd.read_csv(root / "rep_kw" / "auc.csv")
+    assert len(auc) == 2 and list(auc["seed"]) == [0, 0]
+    assert "| a[high] |" in (root / "rep_kw" / "claims.md").read_text()
+    for name in rp.RESULT_FIGURES:
+        assert is_pdf(figs / "rep_kw" / f"{name}.pdf"), name
 
 
 def test_report_names_runs_without_evaluation(tree, capsys):

@@ -140,6 +140,32 @@ def test_learning_curves_of_a_variant_sweep_get_one_line_each():
     assert legend == ["m3l / easy", "m3l / paper"]
 
 
+def test_variants_that_share_a_method_get_a_bar_and_a_line_each():
+    """A ladder: one method, variants differing in env settings; each is its own bar and line."""
+    bars_data = summary(tasks=("insertion",), methods=("m3l",))
+    bars_data = pd.concat([bars_data.assign(variant="easy"),
+                           bars_data.assign(variant="paper", success_mean=0.6)])
+    (ax,) = fr.plot_generalization(bars_data).axes
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["m3l / easy", "m3l / paper"]
+    assert texts(ax) == ["0.20", "0.60"]
+    data = curves(tasks=("insertion",), methods=("m3l",))
+    data = pd.concat([data.assign(variant="easy"), data.assign(variant="paper", mean=data["mean"] / 2)])
+    fig = fr.plot_baselines(data)
+    (ax,) = fig.axes
+    assert [line.get_ydata().max() for line in ax.get_lines()] == pytest.approx([0.2, 0.1])
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["m3l / easy", "m3l / paper"]
+    legend = fr.plot_frame_stack(data.assign(frame_stack=4)).axes[0].get_legend()
+    assert [t.get_text() for t in legend.get_texts()] == ["4 frames / easy", "4 frames / paper"]
+    # the frame-stack ablation's variants are its k values: one line per k, named by k
+    ablation = pd.concat([data[data["variant"] == "easy"].assign(variant="k1", frame_stack=1),
+                          data[data["variant"] == "easy"].assign(variant="k4", frame_stack=4)])
+    fs = fr.plot_frame_stack(ablation)
+    assert [t.get_text() for t in fs.axes[0].get_legend().get_texts()] == ["1 frame", "4 frames"]
+    fig = fr.plot_baselines(ablation)  # the main setting (k = 4) only, named by method
+    assert len(fig.axes[0].get_lines()) == 1
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["M3L"]
+
+
 def texts(ax):
     return [t.get_text() for t in ax.texts]
 

@@ -101,27 +101,68 @@ def _rate_axis(ax, ylim: tuple[float, float] = RATE_CURVE_YLIM) -> None:
     ax.set_yticks(np.linspace(0.0, 1.0, 6))
 
 
-def _method_legend(fig: Figure, methods: Sequence[str], lines: bool = False) -> None:
+def _method_legend(fig: Figure, methods: Sequence[str], lines: bool = False, *,
+                   colours: dict | None = None, labels: dict | None = None) -> None:
+    colours = colours or {m: method_colour(m) for m in methods}
+    labels = labels or {m: method_label(m) for m in methods}
+
     def handle(m):
         if lines:
-            return Line2D([], [], color=method_colour(m), label=method_label(m), linewidth=2)
-        return Patch(color=method_colour(m), label=method_label(m))
+            return Line2D([], [], color=colours[m], label=labels[m], linewidth=2)
+        return Patch(color=colours[m], label=labels[m])
     handles = [handle(m) for m in methods]
     fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 1.0),
                ncol=len(handles), frameon=False)
 
 
+def _line_names(data: pd.DataFrame) -> pd.Series:
+    """``method / variant`` for a row of a variant, the method alone for a row without one."""
+    variant = data["variant"].fillna("") if "variant" in data else pd.Series("", index=data.index)
+    return data["method"] + np.where(variant != "", " / " + variant.astype(str), "")
+
+
+def _line_styles(names) -> tuple[list[str], dict, dict]:
+    """Order (the paper's method order, then by name), colours and labels of ``_line_names``."""
+    rank = {m: i for i, m in enumerate(METHOD_ORDER)}
+    lines = sorted(set(names), key=lambda k: (rank.get(k.split(" / ")[0], len(rank)), k))
+    palette = sns.color_palette("tab10", len(lines))
+    colours = {k: method_colour(k) if k in METHOD_ORDER else palette[i] for i, k in enumerate(lines)}
+    labels = {k: method_label(k) if k in METHOD_ORDER else k for k in lines}
+    return lines, colours, labels
+
+
+def _several_variants(data: pd.DataFrame, ident: Sequence[str]) -> bool:
+    """Whether rows of one ``ident`` (a task x method bar or curve) come from several variants."""
+    if "variant" not in data or not data["variant"].notna().any():
+        return False
+    return bool(data.drop_duplicates([*ident, "variant"]).duplicated(list(ident)).any())
+
+
+def _method_series(data: pd.DataFrame) -> tuple[pd.DataFrame, list[str], dict, dict]:
+    """One bar or line per method, or per method and variant where a spec's variants would
+    otherwise share one (``method`` then holds ``method / variant``): the frame, the series'
+    order, colours and labels."""
+    if not _several_variants(data, ("task", "method")):
+        methods = _ordered(data["method"].unique(), METHOD_ORDER)
+        return (data, methods, {m: method_colour(m) for m in methods},
+                {m: method_label(m) for m in methods})
+    data = data.assign(method=_line_names(data))
+    return (data, *_line_styles(data["method"]))
+
+
 def plot_generalization(summary: pd.DataFrame, *, condition: str = "test",
                         metric: str = "success") -> Figure:
-    """Fig. 5: one panel per task, one bar per method, mean +- s.e. over seeds.
+    """Fig. 5: one panel per task, one bar per method (and variant, where a spec's variants
+    share a method), mean +- s.e. over seeds.
 
-    Reads ``summarize`` output: task, method, condition, ``<metric>_mean``, ``<metric>_se``.
+    Reads ``summarize`` output: task, method, [variant], condition, ``<metric>_mean``, ``<metric>_se``.
     Every bar carries its value, so a zero is read as a zero and not as a bar left out; a method
     without a result in a task keeps its slot there, marked n/a.
     """
     mean_col, se_col = f"{metric}_mean", f"{metric}_se"
     _require(summary, ("task", "method", "condition", mean_col, se_col), "plot_generalization")
     data = _main_setting(summary[summary["condition"] == condition])
+    data, methods, colours, labels = _method_series(data)
     if data.duplicated(["task", "method"]).any():
         raise ValueError("plot_generalization: several rows per task x method; "
                          "filter the frame to one experiment first")
@@ -130,25 +171,24 @@ def plot_generalization(summary: pd.DataFrame, *, condition: str = "test",
         if data.empty:
             return _empty(fig, f"no {condition}-condition results")
         tasks = _ordered(data["task"].unique(), TASKS)
-        methods = _ordered(data["method"].unique(), METHOD_ORDER)
         for ax, task in zip(_task_axes(fig, tasks, sharey=True), tasks):
             _bars(ax, data[data["task"] == task], methods, mean_col, se_col,
-                  "{:.2f}" if metric in RATE_METRICS else "{:.3g}")
+                  "{:.2f}" if metric in RATE_METRICS else "{:.3g}", colours, labels)
         axes = fig.axes
         axes[0].set_ylabel(f"{METRIC_LABELS.get(metric, metric)} ({condition})")
         if metric in RATE_METRICS:
             _rate_axis(axes[0], RATE_BAR_YLIM)
-        _method_legend(fig, methods)
+        _method_legend(fig, methods, colours=colours, labels=labels)
     return fig
 
 
 def _bars(ax, sub: pd.DataFrame, methods: Sequence[str], mean_col: str, se_col: str,
-          fmt: str) -> None:
+          fmt: str, colours: dict, labels: dict) -> None:
     sub = sub.set_index("method").reindex(methods).rename_axis("method").reset_index()
     present = sub[sub[mean_col].notna()]
     if len(present):
         sns.barplot(data=present, x="method", y=mean_col, hue="method", order=methods,
-                    hue_order=methods, palette={m: method_colour(m) for m in methods},
+                    hue_order=methods, palette={m: colours[m] for m in methods},
                     errorbar=None, legend=False, saturation=1.0, ax=ax)
     mean, se = sub[mean_col].to_numpy(float), sub[se_col].to_numpy(float)
     has_se = np.isfinite(se) & np.isfinite(mean)  # one seed: no error bar rather than a zero one
@@ -163,7 +203,7 @@ def _bars(ax, sub: pd.DataFrame, methods: Sequence[str], mean_col: str, se_col: 
         tip = m + (np.nan_to_num(e) * (-1 if below else 1))
         ax.annotate(fmt.format(m), (x, tip), xytext=(0, -2 if below else 2), textcoords="offset points",
                     ha="center", va="top" if below else "bottom", fontsize=7)
-    ax.set_xticks(np.arange(len(methods)), [method_label(m) for m in methods], rotation=35,
+    ax.set_xticks(np.arange(len(methods)), [labels[m] for m in methods], rotation=35,
                   ha="right")
     ax.set_xlabel("")
     ax.set_ylabel("")
@@ -191,9 +231,10 @@ def _draw_curves(ax, data: pd.DataFrame, hue: str, order: Sequence, colours: dic
 
 
 def plot_baselines(curves: pd.DataFrame, *, metric: str = "success_rate") -> Figure:
-    """Fig. 6: training curves per task, one line per method, mean +- s.e. bands over seeds.
+    """Fig. 6: training curves per task, one line per method (and variant, where a spec's
+    variants share a method), mean +- s.e. bands over seeds.
 
-    Reads ``learning_curves`` output: task, method, metric, env_steps, mean, se. A success axis
+    Reads ``learning_curves`` output: task, method, [variant], metric, env_steps, mean, se. A success axis
     spans 0-1 whatever the curves do; a panel lacking some method's curve names it as n/a.
     """
     _curve_columns(curves, "plot_baselines")
@@ -203,13 +244,13 @@ def plot_baselines(curves: pd.DataFrame, *, metric: str = "success_rate") -> Fig
         if data.empty:
             return _empty(fig, f"no {metric} curves")
         tasks = _ordered(data["task"].unique(), TASKS)
-        everyone = _ordered(data["method"].unique(), METHOD_ORDER)
+        data, everyone, colours, labels = _method_series(data)
         for ax, task in zip(_task_axes(fig, tasks, sharey=metric in RATE_METRICS), tasks):
             sub = data[data["task"] == task]
-            methods = _ordered(sub["method"].unique(), METHOD_ORDER)
-            _draw_curves(ax, sub, "method", methods, {m: method_colour(m) for m in methods},
-                         {m: method_label(m) for m in methods})
-            missing = [method_label(m) for m in everyone if m not in methods]
+            methods = [m for m in everyone if m in set(sub["method"])]
+            _draw_curves(ax, sub, "method", methods, {m: colours[m] for m in methods},
+                         {m: labels[m] for m in methods})
+            missing = [labels[m] for m in everyone if m not in methods]
             if missing:
                 ax.text(0.02, 0.98, f"{NOT_AVAILABLE}: {', '.join(missing)}", transform=ax.transAxes,
                         ha="left", va="top", fontsize=7, color="dimgray",
@@ -217,7 +258,7 @@ def plot_baselines(curves: pd.DataFrame, *, metric: str = "success_rate") -> Fig
             if metric in RATE_METRICS:
                 _rate_axis(ax)
         fig.axes[0].set_ylabel(METRIC_LABELS.get(metric, metric))
-        _method_legend(fig, everyone, lines=True)
+        _method_legend(fig, everyone, lines=True, colours=colours, labels=labels)
     return fig
 
 
@@ -236,14 +277,8 @@ def plot_learning_curves(curves: pd.DataFrame) -> Figure:
         tasks = _ordered(curves["task"].unique(), TASKS)
         fig = Figure(figsize=(3.8 * len(tasks), 2.6 * len(metrics) + 0.5), layout="constrained")
         axes = np.atleast_2d(fig.subplots(len(metrics), len(tasks), squeeze=False))
-        data = curves.copy()
-        variant = data["variant"].fillna("") if "variant" in data else pd.Series("", index=data.index)
-        data["_line"] = data["method"] + np.where(variant != "", " / " + variant, "")
-        rank = {m: i for i, m in enumerate(METHOD_ORDER)}
-        lines = sorted(data["_line"].unique(), key=lambda k: (rank.get(k.split(" / ")[0], len(rank)), k))
-        palette = sns.color_palette("tab10", len(lines))
-        colours = {k: method_colour(k) if k in METHOD_ORDER else palette[i] for i, k in enumerate(lines)}
-        labels = {k: method_label(k) if k in METHOD_ORDER else k for k in lines}
+        data = curves.assign(_line=_line_names(curves))
+        lines, colours, labels = _line_styles(data["_line"])
         for row, metric in enumerate(metrics):
             for col, task in enumerate(tasks):
                 ax = axes[row, col]
@@ -266,7 +301,8 @@ def plot_frame_stack(curves: pd.DataFrame, *, task: str = "insertion", method: s
                      metric: str = "success_rate") -> Figure:
     """Fig. 7: M3L's training curve on insertion for each number of stacked frames k.
 
-    Reads ``learning_curves`` output with a ``frame_stack`` column.
+    Reads ``learning_curves`` output with a ``frame_stack`` column. Where several variants of a
+    spec share a k (a sweep of something else), each gets its own line, ``k frames / variant``.
     """
     _curve_columns(curves, "plot_frame_stack", extra=("frame_stack",))
     data = curves[(curves["metric"] == metric) & (curves["task"] == task)
@@ -277,10 +313,18 @@ def plot_frame_stack(curves: pd.DataFrame, *, task: str = "insertion", method: s
             return _empty(fig, f"no frame-stack curves for {method} on {task}")
         ks = sorted(int(k) for k in data["frame_stack"].unique())
         data = data.assign(frame_stack=data["frame_stack"].astype(int))
-        colours = dict(zip(ks, sns.color_palette("viridis", len(ks))))
         labels = {k: f"{k} frame{'s' if k != 1 else ''}" for k in ks}
+        hue = "frame_stack"
+        if _several_variants(data, ("frame_stack",)):
+            hue, variant = "_line", data["variant"].fillna("").astype(str)
+            data = data.assign(_line=data["frame_stack"].map(labels)
+                               + np.where(variant != "", " / " + variant, ""))
+            rank = {labels[k]: i for i, k in enumerate(ks)}
+            ks = sorted(data["_line"].unique(), key=lambda k: (rank[k.split(" / ")[0]], k))
+            labels = {k: k for k in ks}
+        colours = dict(zip(ks, sns.color_palette("viridis", len(ks))))
         ax = fig.subplots()
-        _draw_curves(ax, data, "frame_stack", ks, colours, labels)
+        _draw_curves(ax, data, hue, ks, colours, labels)
         ax.set_title(f"{method_label(method)}, {TASK_LABELS.get(task, task)}")
         ax.set_ylabel(METRIC_LABELS.get(metric, metric))
         if metric in RATE_METRICS:
