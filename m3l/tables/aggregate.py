@@ -48,7 +48,7 @@ EVAL_COLUMNS: dict[str, str] = {
     "length": "int",
 }
 # ``variant`` is the spec's variant name (run dirs <task>/<method>/<variant>/seed<k>): eval.csv
-# and train_log.csv do not record it, so m3l.report passes it per file; a variant-free spec's
+# and train_log.csv do not record it, so m3l.figures.report passes it per file; a variant-free spec's
 # tables have no such column.
 OPTIONAL_ID_COLUMNS: tuple[str, ...] = ("experiment", "frame_stack", "variant")
 # Per-episode quantities summarised over seeds; the output columns are <name>_mean/_se.
