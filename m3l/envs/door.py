@@ -60,6 +60,9 @@ Differences from the release worth knowing
       ~10 deg off the handle's faces, so the pads meet the handle near one edge each (the right pad
       firmly, the left lightly): the tactile maps at reset are sparse (about 10 and 1-2 lit
       taxels at 32 x 32) and change as the handle turns and the contact rolls.
+
+The task is one module because its scene edits (pads, handle collider), the start grasp and the
+reward read the same robosuite model ids; split, each part would reach into the others' state.
 """
 
 from __future__ import annotations

@@ -38,6 +38,9 @@ What the edits are, and why:
 
 The policy sees the goal only through the image (the goal block drawn +0.15 m in x), so the
 observation has no goal vector: ``image`` uint8 (64, 64, 3) and/or ``tactile`` float32 (3, 32, 32).
+
+The task is one module because its model edits (sensor sites, goal mocap, forearm views), the
+taxel canvas and the reward share the edited model's ids; split, each would reach into the others.
 """
 
 from __future__ import annotations
@@ -295,15 +298,19 @@ class HandRotateEnv(MujocoHandBlockEnv):
         self._renderer: mujoco.Renderer | None = None
         self._camera: mujoco.MjvCamera | None = None
         if self._use_vision:
-            self._renderer = self._make_renderer(render_size, antialias)
-            self._camera = mujoco.MjvCamera()
-            self._camera.type = mujoco.mjtCamera.mjCAMERA_FREE
-            self._camera.distance = self.camera_config["distance"]
-            self._camera.azimuth = self.camera_config["azimuth"]
-            self._camera.elevation = self.camera_config["elevation"]
-            self._camera.lookat[:] = self.camera_config["lookat"]
-            self._scene_option = mujoco.MjvOption()
-            self._scene_option.geomgroup[POLICY_VIEW_GROUP] = 1
+            self._setup_view(render_size, antialias)
+
+    def _setup_view(self, render_size: int, antialias: bool) -> None:
+        """The policy's camera at this condition's pose, drawing the low-poly forearm (group 3)."""
+        self._renderer = self._make_renderer(render_size, antialias)
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        self._camera.distance = self.camera_config["distance"]
+        self._camera.azimuth = self.camera_config["azimuth"]
+        self._camera.elevation = self.camera_config["elevation"]
+        self._camera.lookat[:] = self.camera_config["lookat"]
+        self._scene_option = mujoco.MjvOption()
+        self._scene_option.geomgroup[POLICY_VIEW_GROUP] = 1
 
     # ------------------------------------------------------------------ model and state
     def _initialize_simulation(self) -> None:
