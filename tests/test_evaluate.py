@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from m3l.evaluation import evaluate as ev
+from m3l.evaluation import protocol
 from m3l.run import main as run_main
 from m3l.spec.load import load_spec
 from m3l.runs.train import train_run
@@ -105,6 +106,25 @@ def test_episodes_are_common_random_numbers(trained):
     assert {r["checkpoint_step"] for r in first} == {"64"}  # the last one
 
 
+def test_videos_show_the_episodes_that_eval_csv_counts(trained, tmp_path):
+    """A video and the eval.csv row of the same checkpoint, condition and episode come from one
+    episode loop with one seed: the same return (to the last bit), success and length."""
+    import shutil
+
+    _, _, cfg, run_dir, _ = trained
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    eval_cfg = ev.EvalConfig(checkpoints=4, episodes=2, conditions=["test", "train"])
+    rows = read_rows(ev.evaluate_run(cfg, copy, eval_cfg))
+    videos = read_rows(ev.record_run_videos(cfg, copy, eval_cfg, episodes=2))
+    key = ("checkpoint_step", "condition", "episode")
+    assert [tuple(v[k] for k in key) for v in videos] == [tuple(r[k] for k in key) for r in rows]
+    fields = ("episode_seed", "return", "success", "length")
+    assert [tuple(v[k] for k in fields) for v in videos] == [tuple(r[k] for k in fields) for r in rows]
+    assert len({r["return"] for r in rows}) > 1  # distinct episodes, not one value repeated
+    assert all(int(v["frames"]) == int(v["length"]) + 1 and (copy / v["file"]).is_file() for v in videos)
+
+
 def test_unfinished_or_stale_runs_are_refused(trained, tmp_path):
     _, spec, cfg, run_dir, _ = trained
     done = run_dir / "done.json"
@@ -192,7 +212,7 @@ def test_ctrl_c_during_evaluation_exits_130_with_nothing_half_written(trained, m
     def ctrl_c(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(ev, "run_episode", ctrl_c)
+    monkeypatch.setattr(protocol, "play_episode", ctrl_c)
     for command in (lambda: run_main([str(spec_path), "--stage", "eval", "--results-root", str(root)]),
                     lambda: ev.main([str(spec_path), "--results-root", str(root)])):
         assert command() == 130

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 import yaml
 
-from m3l.evaluation.video import CAPTION_HEIGHT, SCALE, Episode, episode_frames, read_mp4, write_mp4
+from m3l.evaluation.episode import Episode
+from m3l.evaluation.video import CAPTION_HEIGHT, SCALE, episode_frames, read_mp4, write_mp4
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -1,3 +1,3 @@
-"""Stage 3, checkpoints -> eval rows: ``evaluate`` runs the deterministic episodes of every
-evaluated checkpoint in both conditions (with common random numbers across methods) and writes a
-run's ``eval.csv``; ``video`` records the same episodes as MP4s."""
+"""Stage 3, checkpoints -> eval rows: ``protocol`` walks the evaluated checkpoints x conditions x
+episodes with common random numbers across methods, ``episode`` plays each one, ``evaluate``
+writes a run's ``eval.csv`` from them and ``video`` draws the same episodes as MP4s."""

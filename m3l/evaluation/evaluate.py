@@ -53,14 +53,15 @@ import numpy as np
 import m3l
 from m3l.evaluation import video
 from m3l.atomic import atomic_write_json, atomic_write_text
-from m3l.runs.checkpoint import EXIT_UNUSABLE, CheckpointError, list_checkpoints, load_policy
-from m3l.spec.schema import CONDITIONS, EvalConfig, RunConfig, Spec, SpecError, config_hash
-from m3l.runs.device import DeviceError, describe_device, resolve_device, startup_line
-from m3l.envs.factory import get_task, make_env
+from m3l.runs.checkpoint import EXIT_UNUSABLE
+from m3l.spec.schema import EvalConfig, RunConfig, Spec, SpecError, config_hash
+from m3l.runs.device import DeviceError, resolve_device
+from m3l.envs.factory import get_task
+from m3l.evaluation.protocol import EVAL_PRECISION, EvalError, Played, Protocol, checkpoint_step
+from m3l.evaluation.protocol import episode_seed  # noqa: F401  (imported from here by tests and callers)
 from m3l.spec.load import add_spec_arguments, load_spec, select
 
 EVAL_FILE, PROVENANCE_FILE = "eval.csv", "eval.json"
-EVAL_PRECISION = "fp32"  # the checkpoints' training precision may differ; the forward here is fp32
 COLUMNS = ["task", "method", "seed", "checkpoint_step", "condition", "episode", "return", "success",
            "length", "frame_stack", "deterministic", "episode_seed"]
 PACKAGES = ("m3l", "torch", "numpy", "mujoco", "gymnasium", "stable-baselines3", "robosuite",
@@ -74,34 +75,7 @@ INTERRUPTED = ("interrupted during evaluation; no partial eval.csv or eval.json 
                "runs already evaluated")
 
 
-class EvalError(RuntimeError):
-    """A run that cannot be evaluated; the message names the run and what is missing."""
-
-
 # --- pieces -----------------------------------------------------------------------------------------
-
-def select_checkpoints(run_id: str, run_dir: str | Path, n: int, require_done: bool = True) -> list[Path]:
-    """The last ``n`` checkpoints of a run (fewer if it has fewer), oldest first."""
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise EvalError(f"run {run_id}: no run directory {run_dir} (train it first: "
-                        f"python -m m3l.run SPEC --run {run_id})")
-    found = list_checkpoints(run_dir)
-    if not found:
-        raise EvalError(f"run {run_id}: no checkpoints in {run_dir / 'checkpoints'} (train it first: "
-                        f"python -m m3l.run SPEC --run {run_id})")
-    if require_done and not (run_dir / "done.json").exists():
-        raise EvalError(f"run {run_id}: training has not finished ({run_dir / 'done.json'} is missing; "
-                        f"newest checkpoint {found[-1].name}); resume it with python -m m3l.run SPEC "
-                        f"--run {run_id}, or set eval.require_done: false")
-    return found[-n:]
-
-
-def episode_seed(base: int, run_seed: int, condition: str, episode: int) -> int:
-    """The reset seed of one evaluation episode; independent of method and checkpoint."""
-    return int(np.random.SeedSequence([base, run_seed, CONDITIONS.index(condition), episode])
-               .generate_state(1)[0])
-
 
 def sha256_file(path: str | Path) -> str:
     digest = hashlib.sha256()
@@ -142,99 +116,58 @@ def spec_hash(spec: Spec) -> str:
     return config_hash(spec.model_dump(mode="json"))
 
 
-def run_episode(policy: Any, env: Any, seed: int, deterministic: bool) -> tuple[float, bool, int]:
-    """(return, success at the last step, length) of one episode from ``reset(seed=seed)``."""
-    obs, info = env.reset(seed=seed)
-    total, length, done = 0.0, 0, False
-    while not done:
-        action, _ = policy.predict(obs, deterministic=deterministic)
-        obs, reward, terminated, truncated, info = env.step(action)
-        total += float(reward)
-        length += 1
-        done = terminated or truncated
-    return total, bool(info.get("is_success", False)), length
-
-
-def checked_policy(cfg: RunConfig, path: Path, device: str) -> Any:
-    """The policy of a checkpoint, refused if it was trained from another config than ``cfg``."""
-    try:
-        policy, stored = load_policy(path, device)
-    except CheckpointError as err:
-        raise EvalError(f"run {cfg.run_id}: {err}") from err
-    if stored.config_hash() != cfg.config_hash():
-        raise EvalError(f"run {cfg.run_id}: {path} was trained with config {stored.config_hash()}, "
-                        f"the spec now resolves to {cfg.config_hash()}; retrain or restore the spec")
-    return policy
-
-
-def _checkpoints_and_envs(cfg: RunConfig, run_dir: Path, eval_cfg: EvalConfig,
-                          log: Any) -> tuple[list[Path], dict, dict[str, Any]]:
-    """The checkpoints to evaluate, one env per condition and the device record, shared by tables
-    and videos so that both see the same checkpoints, device, threads and episode starts."""
-    import torch as th
-
-    device = resolve_device(eval_cfg.device, "eval.device")  # a missing GPU is an error, not a CPU
-    checkpoints = select_checkpoints(cfg.run_id, run_dir, eval_cfg.checkpoints, eval_cfg.require_done)
-    if cfg.train.torch_threads:
-        th.set_num_threads(cfg.train.torch_threads)
-    info = describe_device(device, eval_cfg.device, EVAL_PRECISION)
-    print(startup_line(f"{cfg.run_id}: evaluating", info, "eval.device"), file=log, flush=True)
-    return checkpoints, {c: make_env(cfg.task, cfg, cfg.seed, c) for c in eval_cfg.conditions}, info
-
-
 # --- one run ----------------------------------------------------------------------------------------
+
+def eval_row(cfg: RunConfig, eval_cfg: EvalConfig, played: Played) -> dict[str, Any]:
+    """One row of eval.csv (:data:`COLUMNS`)."""
+    return {"task": cfg.task, "method": cfg.method, "seed": cfg.seed, "checkpoint_step": played.step,
+            "condition": played.condition, "episode": played.index, "return": played.episode.total,
+            "success": played.episode.success, "length": played.episode.length,
+            "frame_stack": cfg.train.frame_stack, "deterministic": eval_cfg.deterministic,
+            "episode_seed": played.seed}
+
+
+def csv_text(columns: list[str], rows: list[dict[str, Any]]) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buffer.getvalue()
+
 
 def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | None = None, *,
                  spec_digest: str | None = None, log: Any = None) -> Path:
     """Evaluate one run into ``run_dir/eval.csv`` (+ ``eval.json``); returns the csv path."""
-    import torch as th
-
     eval_cfg, log = eval_cfg or EvalConfig(), log or sys.stderr  # stderr as it is now (capture, redirect)
     run_dir = Path(run_dir)
-    checkpoints, envs, device_info = _checkpoints_and_envs(cfg, run_dir, eval_cfg, log)
+    protocol = Protocol(cfg, run_dir, eval_cfg, log)
     started = time.time()
     rows: list[dict[str, Any]] = []
-    used: list[dict[str, Any]] = []
-    try:
-        for path in checkpoints:
-            policy = checked_policy(cfg, path, device_info["device"])
-            step = int(path.stem.split("_")[1])
-            used.append({"file": str(path.relative_to(run_dir)), "step": step, "sha256": sha256_file(path)})
-            for condition, env in envs.items():
-                t0 = time.time()
-                for episode in range(eval_cfg.episodes):
-                    seed = episode_seed(eval_cfg.seed, cfg.seed, condition, episode)
-                    with th.inference_mode():
-                        ret, success, length = run_episode(policy, env, seed, eval_cfg.deterministic)
-                    rows.append({"task": cfg.task, "method": cfg.method, "seed": cfg.seed,
-                                 "checkpoint_step": step, "condition": condition, "episode": episode,
-                                 "return": ret, "success": success, "length": length,
-                                 "frame_stack": cfg.train.frame_stack,
-                                 "deterministic": eval_cfg.deterministic, "episode_seed": seed})
+    with protocol:
+        seconds = 0.0
+        for played in protocol.play(eval_cfg.episodes):
+            rows.append(eval_row(cfg, eval_cfg, played))
+            seconds += played.seconds
+            if played.index == eval_cfg.episodes - 1:  # the last episode of a checkpoint and condition
                 recent = rows[-eval_cfg.episodes:]
-                print(f"{cfg.run_id} step {step} {condition}: success "
+                print(f"{cfg.run_id} step {played.step} {played.condition}: success "
                       f"{np.mean([r['success'] for r in recent]):.2f}, return "
-                      f"{np.mean([r['return'] for r in recent]):.3g} ({time.time() - t0:.1f}s)", file=log)
-    finally:
-        for env in envs.values():
-            env.close()
-
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, COLUMNS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
+                      f"{np.mean([r['return'] for r in recent]):.3g} ({seconds:.1f}s)", file=log)
+                seconds = 0.0
+    used = [{"file": str(path.relative_to(run_dir)), "step": checkpoint_step(path), "sha256": sha256_file(path)}
+            for path in protocol.checkpoints]
     provenance = {
         "run_id": cfg.run_id, "task": cfg.task, "method": cfg.method, "seed": cfg.seed,
         "experiment": cfg.experiment, "config_hash": cfg.config_hash(), "spec_hash": spec_digest,
         "eval": eval_cfg.model_dump(mode="json"), "eval_hash": eval_cfg.config_hash(),
         # The checkpoints were trained at this precision; the evaluation forward always runs fp32.
         "train_precision": {"amp": cfg.train.amp}, "eval_precision": EVAL_PRECISION,
-        "device": device_info, "checkpoints": used, "n_rows": len(rows), "git": git_state(), "packages": package_versions(),
+        "device": protocol.device, "checkpoints": used, "n_rows": len(rows), "git": git_state(), "packages": package_versions(),
         "host": platform.node(), "seconds": round(time.time() - started, 2),
         "finished_at": datetime.datetime.now(datetime.UTC).isoformat(),
     }
     out = run_dir / EVAL_FILE
-    atomic_write_text(out, buffer.getvalue())
+    atomic_write_text(out, csv_text(COLUMNS, rows))
     atomic_write_json(run_dir / PROVENANCE_FILE, provenance)
     return out
 
@@ -281,43 +214,28 @@ def record_run_videos(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig,
     """MP4s of the first ``episodes`` evaluation episodes of each evaluated checkpoint and
     condition of one run (:mod:`m3l.evaluation.video`); returns ``videos/index.csv``, written last.
 
-    Episode k is reset with the seed of eval.csv's episode k, so with deterministic actions the
-    video shows the very episode that the tables count.
+    The videos walk eval.csv's grid with its seeds and its episode loop: with deterministic actions
+    video k shows the very episode that eval.csv's row k counts, with the same return and success.
     """
-
     if episodes < 1:
         raise ValueError(f"videos need at least one episode, got {episodes}")
     run_dir, log = Path(run_dir), log or sys.stderr
     out_dir = run_dir / video.VIDEO_DIR
-    checkpoints, envs, device_info = _checkpoints_and_envs(cfg, run_dir, eval_cfg, log)
     n_sensors = get_task(cfg.task).num_tactile
     rows: list[dict[str, Any]] = []
-    try:
-        for path in checkpoints:
-            policy = checked_policy(cfg, path, device_info["device"])
-            step = int(path.stem.split("_")[1])
-            for condition, env in envs.items():
-                for k in range(episodes):
-                    seed = episode_seed(eval_cfg.seed, cfg.seed, condition, k)
-                    ep = video.record_episode(policy, env, seed, eval_cfg.deterministic)
-                    title = f"{cfg.run_id}  step {step}  {condition} #{k}"
-                    file = video.write_mp4(out_dir / f"step_{step}" / f"{condition}_ep{k}.mp4",
-                                           video.episode_frames(ep, n_sensors, title))
-                    rows.append({"checkpoint_step": step, "condition": condition, "episode": k,
-                                 "episode_seed": seed, "return": ep.total, "success": ep.success,
-                                 "length": len(ep.rewards), "frames": len(ep.images),
-                                 "file": str(file.relative_to(run_dir))})
-                    print(f"{cfg.run_id} step {step} {condition} #{k}: return {ep.total:.4g}, "
-                          f"success {ep.success} -> {file}", file=log)
-    finally:
-        for env in envs.values():
-            env.close()
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, video.INDEX_COLUMNS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
+    with Protocol(cfg, run_dir, eval_cfg, log) as protocol:
+        for played in protocol.play(episodes, frames=True):
+            step, condition, k, ep = played.step, played.condition, played.index, played.episode
+            title = f"{cfg.run_id}  step {step}  {condition} #{k}"
+            file = video.write_mp4(out_dir / f"step_{step}" / f"{condition}_ep{k}.mp4",
+                                   video.episode_frames(ep, n_sensors, title))
+            rows.append({"checkpoint_step": step, "condition": condition, "episode": k,
+                         "episode_seed": played.seed, "return": ep.total, "success": ep.success,
+                         "length": ep.length, "frames": len(ep.images), "file": str(file.relative_to(run_dir))})
+            print(f"{cfg.run_id} step {step} {condition} #{k}: return {ep.total:.4g}, "
+                  f"success {ep.success} -> {file}", file=log)
     index = out_dir / video.INDEX_FILE
-    atomic_write_text(index, buffer.getvalue())
+    atomic_write_text(index, csv_text(video.INDEX_COLUMNS, rows))
     return index
 
 

@@ -3,7 +3,8 @@
 This module draws and encodes; :func:`m3l.evaluation.evaluate.record_videos` (``python -m m3l.evaluate SPEC
 --video N``) decides which episodes: the first N evaluation episodes of every evaluated checkpoint
 and condition, into ``<run_dir>/videos/step_<N>/<condition>_ep<k>.mp4`` plus ``videos/index.csv``.
-It imports nothing of the harness, so any script can record a policy with :func:`record_episode`.
+The episodes come from eval.csv's own loop (:func:`m3l.evaluation.episode.play_episode` with
+``frames=True``). Neither module imports anything of the harness, so any script can record a policy.
 
 Each frame is the policy's own 64x64 camera view (nearest-neighbour upscaled, no extra rendering:
 no second GL context, and it is what the policy saw), beside the normal-force map of every tactile
@@ -17,11 +18,12 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from m3l.evaluation.episode import Episode
 
 SCALE = 4  # 64x64 camera -> 256x256; 32x32 taxels -> 128x128
 CAPTION_HEIGHT = 32
@@ -30,20 +32,6 @@ VIDEO_DIR = "videos"
 INDEX_FILE = "index.csv"
 INDEX_COLUMNS = ["checkpoint_step", "condition", "episode", "episode_seed", "return", "success", "length",
                  "frames", "file"]
-
-
-@dataclass
-class Episode:
-    """The raw observations of one episode (last frame of each stack) and what it earned."""
-
-    images: list[np.ndarray] = field(default_factory=list)  # (64, 64, 3) uint8
-    tactile: list[np.ndarray] = field(default_factory=list)  # (C, 32, 32) float32, may stay empty
-    rewards: list[float] = field(default_factory=list)
-    success: bool = False
-
-    @property
-    def total(self) -> float:
-        return float(np.sum(self.rewards)) if self.rewards else 0.0
 
 
 # --- drawing ----------------------------------------------------------------------------------------
@@ -161,36 +149,3 @@ def read_mp4(path: str | Path) -> np.ndarray:
         return np.stack([np.asarray(f) for f in reader])
     finally:
         reader.close()
-
-
-# --- recording ----------------------------------------------------------------------------------------
-
-def _last(x: np.ndarray, rank: int) -> np.ndarray:
-    """The newest frame of a stacked observation (frame stacking adds a leading axis)."""
-    x = np.asarray(x)
-    return x[-1] if x.ndim > rank else x
-
-
-def record_episode(policy: Any, env: Any, seed: int, deterministic: bool) -> Episode:
-    """One episode from ``reset(seed=seed)``, as :func:`m3l.evaluation.evaluate.run_episode` plays it."""
-    import torch as th
-
-    episode = Episode()
-
-    def keep(obs: dict[str, np.ndarray]) -> None:
-        episode.images.append(_last(obs["image"], 3).copy())
-        if "tactile" in obs:
-            episode.tactile.append(_last(obs["tactile"], 3).astype(np.float32))
-
-    obs, info = env.reset(seed=seed)
-    keep(obs)
-    done = False
-    while not done:
-        with th.no_grad():
-            action, _ = policy.predict(obs, deterministic=deterministic)
-        obs, reward, terminated, truncated, info = env.step(action)
-        episode.rewards.append(float(reward))
-        keep(obs)
-        done = terminated or truncated
-    episode.success = bool(info.get("is_success", False))
-    return episode
