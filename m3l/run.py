@@ -34,6 +34,7 @@ from pathlib import Path
 from m3l.runs.calibration import CalibrationError
 from m3l.runs.cost import (
     EXIT_COST,
+    Target,
     add_cost_arguments,
     estimate,
     format_block,
@@ -54,7 +55,7 @@ from m3l.evaluation.evaluate import (
     spec_eval_config,
 )
 from m3l.runs.launch import RunLockedError, add_launcher_arguments, launch, run_lock
-from m3l.spec.load import RunConfig, SpecError, add_spec_arguments, load_spec, select
+from m3l.spec.load import RunConfig, Spec, SpecError, add_spec_arguments, load_spec, select
 from m3l.runs.train import (
     ConfigMismatchError,
     RunInterrupted,
@@ -65,7 +66,7 @@ from m3l.runs.train import (
 )
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m m3l.run", description=__doc__)
     add_spec_arguments(parser)
     parser.add_argument("--run", action="append", metavar="ID", help="task/method/seedK; repeatable")
@@ -87,66 +88,104 @@ def main(argv: list[str] | None = None) -> int:
                         help="train (default), eval (evaluate trained runs), or all (train, then eval)")
     parser.add_argument("--skip-evaluated", action="store_true",
                         help="eval: skip runs whose eval.json matches the current config and eval block")
-    args = parser.parse_intermixed_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_intermixed_args(argv)
     try:
         spec = load_spec(args.spec, args.overrides)
         runs = select(spec.runs(), args.run)
         overrides = parse_overrides(args.throughput)
     except (SpecError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return _error(err, 2)
     try:
         local = local_target(spec.slurm, args.calibration_dir, args.calibration)
         cluster = slurm_target(spec.slurm) if args.dry_run or args.launcher == "slurm" else None
     except CalibrationError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return _error(err, 2)
     if args.dry_run:
-        states = {cfg.run_id: run_state(cfg, cfg.run_dir(args.results_root)) for cfg in runs}
-        for cfg in runs:
-            print(f"{cfg.run_id}\t{cfg.run_dir(args.results_root)}\t{states[cfg.run_id]}")
-        primary, other = (cluster, local) if args.launcher == "slurm" else (local, cluster)
-        print(format_estimates(runs, primary, other, overrides, states), file=sys.stderr)
-        return 0
+        return _dry_run(runs, args, local, cluster, overrides)
     try:  # a device that is not here: refused before a run directory is made or a run started
-        if args.stage != "eval" and args.launcher != "slurm":  # SLURM jobs check on their node
-            for cfg in runs:
-                if not is_done(cfg.run_dir(args.results_root)):
-                    resolve_device(cfg.train.device, "train.device")
-        if args.stage == "eval" or (args.stage == "all" and args.launcher != "slurm"):
-            resolve_device(spec_eval_config(spec).device, "eval.device")
+        _check_devices(spec, runs, args)
     except DeviceError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return _error(err, 2)
     if args.stage == "eval":
         return _evaluate(spec, runs, args)
-    if args.launcher != "slurm":  # the cost guard: before any directory is made
-        states = {cfg.run_id: run_state(cfg, cfg.run_dir(args.results_root)) for cfg in runs}
-        here = estimate(runs, local, overrides, states=states)
-        print(format_block(here), file=sys.stderr)
-        refusal = guard(here, args.max_hours, args.yes, str(args.spec))
-        if refusal:
-            print(refusal, file=sys.stderr)
-            return EXIT_COST
-        if here.total_wall_h > args.max_hours:
-            print(f"cost: over --max-hours {args.max_hours:g}; starting anyway (--yes)", file=sys.stderr)
+    if args.launcher != "slurm" and (refused := _cost_guard(runs, args, local, overrides)):
+        return refused
     try:  # refuse every mismatching directory before spending hours on the first runs
-        for cfg in runs:
-            run_dir = cfg.run_dir(args.results_root)
-            if run_dir.exists():
-                try:
-                    prepare_run_dir(cfg, run_dir)
-                except ConfigMismatchError:
-                    if not args.archive_stale:
-                        raise
-                    stale = run_dir.with_name(f"{run_dir.name}.stale-{time.strftime('%Y%m%d-%H%M%S')}")
-                    run_dir.rename(stale)
-                    print(f"{cfg.run_id}: config changed, old run moved to {stale}", file=sys.stderr)
+        _prepare_run_dirs(runs, args)
     except ConfigMismatchError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 3
+        return _error(err, 3)
     if args.launcher == "slurm":
         return launch(runs, spec, args)
+    code = _train(spec, runs, args)
+    return _evaluate(spec, runs, args) if code == 0 and args.stage == "all" else code
+
+
+def _error(err: Exception, code: int) -> int:
+    print(f"error: {err}", file=sys.stderr)
+    return code
+
+
+def _dry_run(runs: list[RunConfig], args: argparse.Namespace, local: Target, cluster: Target | None,
+             overrides: dict[str, float]) -> int:
+    """Each run's directory and state on stdout, the estimate for the launcher's target (and the
+    other one) on stderr; nothing is created."""
+    states = {cfg.run_id: run_state(cfg, cfg.run_dir(args.results_root)) for cfg in runs}
+    for cfg in runs:
+        print(f"{cfg.run_id}\t{cfg.run_dir(args.results_root)}\t{states[cfg.run_id]}")
+    primary, other = (cluster, local) if args.launcher == "slurm" else (local, cluster)
+    print(format_estimates(runs, primary, other, overrides, states), file=sys.stderr)
+    return 0
+
+
+def _check_devices(spec: Spec, runs: list[RunConfig], args: argparse.Namespace) -> None:
+    """Raises DeviceError for a train or eval device this machine lacks (SLURM jobs check on their node)."""
+    if args.stage != "eval" and args.launcher != "slurm":
+        for cfg in runs:
+            if not is_done(cfg.run_dir(args.results_root)):
+                resolve_device(cfg.train.device, "train.device")
+    if args.stage == "eval" or (args.stage == "all" and args.launcher != "slurm"):
+        resolve_device(spec_eval_config(spec).device, "eval.device")
+
+
+def _cost_guard(runs: list[RunConfig], args: argparse.Namespace, local: Target,
+                overrides: dict[str, float]) -> int | None:
+    """The local estimate, printed; EXIT_COST when it is over --max-hours without --yes, else None.
+    Runs before any directory is made."""
+    states = {cfg.run_id: run_state(cfg, cfg.run_dir(args.results_root)) for cfg in runs}
+    here = estimate(runs, local, overrides, states=states)
+    print(format_block(here), file=sys.stderr)
+    refusal = guard(here, args.max_hours, args.yes, str(args.spec))
+    if refusal:
+        print(refusal, file=sys.stderr)
+        return EXIT_COST
+    if here.total_wall_h > args.max_hours:
+        print(f"cost: over --max-hours {args.max_hours:g}; starting anyway (--yes)", file=sys.stderr)
+    return None
+
+
+def _prepare_run_dirs(runs: list[RunConfig], args: argparse.Namespace) -> None:
+    """Raises ConfigMismatchError for an existing run directory of another config, unless
+    --archive-stale moves it aside."""
+    for cfg in runs:
+        run_dir = cfg.run_dir(args.results_root)
+        if not run_dir.exists():
+            continue
+        try:
+            prepare_run_dir(cfg, run_dir)
+        except ConfigMismatchError:
+            if not args.archive_stale:
+                raise
+            stale = run_dir.with_name(f"{run_dir.name}.stale-{time.strftime('%Y%m%d-%H%M%S')}")
+            run_dir.rename(stale)
+            print(f"{cfg.run_id}: config changed, old run moved to {stale}", file=sys.stderr)
+
+
+def _train(spec: Spec, runs: list[RunConfig], args: argparse.Namespace) -> int:
+    """Train the runs here, one after another: 0, 4 (another trainer holds a run) or 130 (Ctrl-C)."""
     for i, cfg in enumerate(runs, 1):
         run_dir = cfg.run_dir(args.results_root)
         if is_done(run_dir):
@@ -157,29 +196,26 @@ def main(argv: list[str] | None = None) -> int:
             with run_lock(run_dir):
                 train_run(cfg, run_dir, progress=not args.no_progress, logging=spec.logging)
         except RunLockedError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 4
+            return _error(err, 4)
         except KeyboardInterrupt as err:  # a traceback would bury the one thing to know: what next
             if not isinstance(err, RunInterrupted):  # before the run's loop started
                 step = resume_step(run_dir, cfg)
                 err = RunInterrupted(cfg.run_id, step, step)
             print(err, file=sys.stderr)
             return EXIT_INTERRUPTED
-    return _evaluate(spec, runs, args) if args.stage == "all" else 0
+    return 0
 
 
-def _evaluate(spec, runs: list[RunConfig], args: argparse.Namespace) -> int:
+def _evaluate(spec: Spec, runs: list[RunConfig], args: argparse.Namespace) -> int:
     try:
         evaluate_spec(spec, runs, args.results_root, skip_existing=args.skip_evaluated)
     except KeyboardInterrupt:
         print(INTERRUPTED, file=sys.stderr)
         return EXIT_INTERRUPTED
     except DeviceError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return _error(err, 2)
     except EvalError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_EVAL
+        return _error(err, EXIT_EVAL)
     return 0
 
 
