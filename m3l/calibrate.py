@@ -236,7 +236,7 @@ def calibrate(runs: list[RunConfig], device: th.device, seconds: float, precisio
     return done
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m m3l.calibrate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_spec_arguments(parser)
@@ -253,7 +253,11 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"comma-separated subset of {','.join(KINDS)} (default: all)")
     parser.add_argument("--calibration-dir", type=Path, default=cal_mod.DEFAULT_DIR,
                         help="where the file goes: DIR/<this machine's fingerprint>.json (default: calibration)")
-    args = parser.parse_intermixed_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_intermixed_args(argv)
     kinds = tuple(k for k in args.only.split(",") if k)
     if unknown := [k for k in kinds if k not in KINDS]:
         print(f"error: --only: unknown {unknown}; choose from {list(KINDS)}", file=sys.stderr)
@@ -290,15 +294,20 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"interrupted; what was measured so far is in {path}", file=sys.stderr)
         return 130
+    _say_written(path, into, args.spec, device)
+    return 0
+
+
+def _say_written(path: Path, into: Calibration, spec: Path, device: th.device) -> None:
+    """Where the file went and how the estimate picks it up (stderr); its path on stdout."""
     print(f"calibrate: wrote {path} ({len(into.entries)} constant(s) for machine {into.fingerprint})", file=sys.stderr)
-    print(f"calibrate: python -m m3l.run {args.spec} --dry-run uses it on this machine; for a SLURM "
+    print(f"calibrate: python -m m3l.run {spec} --dry-run uses it on this machine; for a SLURM "
           f"allocation of this node type set slurm.calibration: {path} in the spec "
           f"(or slurm.calibration={path} after the spec)", file=sys.stderr)
     if device.type != "cuda":
         print("calibrate: no CUDA device was used: GPU constants stay the built-in ones, marked ASSUMED",
               file=sys.stderr)
     print(path)
-    return 0
 
 
 if __name__ == "__main__":
