@@ -219,3 +219,25 @@ def test_ctrl_c_during_evaluation_exits_130_with_nothing_half_written(trained, m
         assert capsys.readouterr().err.rstrip().endswith(ev.INTERRUPTED)
     assert {name: (run_dir / name).read_bytes() for name in before} == before
     assert not [p for p in run_dir.iterdir() if ".tmp." in p.name]
+
+
+def test_git_state_names_the_changed_files_whole(tmp_path) -> None:
+    """git's porcelain lines start with a status column that is a space for unstaged changes; the
+    recorded file names must not lose their first letter to it."""
+    import subprocess  # noqa: PLC0415
+
+    def git(*args: str) -> None:
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "model.py").write_text("a\n")
+    (tmp_path / "spec.yaml").write_text("b\n")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "x")
+    clean = ev.git_state(tmp_path)
+    assert clean["dirty"] is False and clean["dirty_files"] is None and len(clean["commit"]) == 40
+    (tmp_path / "model.py").write_text("changed\n")  # unstaged: " M model.py"
+    (tmp_path / "spec.yaml").write_text("changed\n")
+    git("add", "spec.yaml")  # staged: "M  spec.yaml"
+    dirty = ev.git_state(tmp_path)
+    assert dirty["dirty"] is True and dirty["dirty_files"] == ["model.py", "spec.yaml"]

@@ -92,14 +92,16 @@ def git_state(cwd: str | Path | None = None) -> dict[str, Any]:
     def git(*args: str) -> str | None:
         try:
             return subprocess.run(["git", "-C", str(where), *args], capture_output=True, text=True,
-                                  check=True, timeout=30).stdout.strip()
+                                  check=True, timeout=30).stdout
         except (OSError, subprocess.SubprocessError):
             return None
 
     commit = git("rev-parse", "HEAD")
+    # Porcelain lines are "XY path": stripping the whole output would eat the first line's X.
     status = git("status", "--porcelain", "--untracked-files=no")
-    return {"commit": commit, "dirty": None if status is None else bool(status),
-            "dirty_files": None if not status else [line[3:] for line in status.splitlines()][:50]}
+    changed = [line[3:] for line in status.splitlines() if line.strip()] if status else []
+    return {"commit": commit.strip() if commit else None,
+            "dirty": None if status is None else bool(changed), "dirty_files": changed[:50] or None}
 
 
 def package_versions() -> dict[str, str | None]:
