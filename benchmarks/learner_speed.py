@@ -33,8 +33,12 @@ import json, os, sys, time
 sys.path.insert(0, os.getcwd())
 import torch as th
 from stable_baselines3.common.logger import configure
-from m3l.spec.load import load_spec
-from m3l.runs.train import build_model, make_training_env
+try:
+    from m3l.spec.load import load_spec
+    from m3l.runs.train import build_model, make_training_env
+except ImportError:  # a baseline commit from before the stage packages (m3l/spec/, m3l/runs/)
+    from m3l.spec import load_spec
+    from m3l.train import build_model, make_training_env
 spec_path, run_id, threads = sys.argv[1], sys.argv[2], int(sys.argv[3])
 cfg = next(r for r in load_spec(spec_path).runs() if r.run_id == run_id)
 th.set_num_threads(threads)
