@@ -4,6 +4,8 @@ A checkpoint is written to a temp file in the same directory, fsynced, then ``os
 ``step_<N>.pt``: a kill leaves either the old set of files or the new one, never a truncated
 ``step_<N>.pt``. Loading validates format, completeness and the step count, and resumption falls
 back to the previous checkpoint when the newest one is unreadable (docs/pitfalls.md#atomic-writes).
+What a checkpoint holds is taken from the learner and put back into it here as well
+(:func:`capture`, :func:`restore`), beside the checks of what was taken.
 
 Checkpoints are shared (a cluster's results tree, a colleague's run), and unpickling runs whatever
 a pickle names, so files are read with ``torch.load(weights_only=True)``: tensors, numbers,
@@ -23,15 +25,16 @@ upgraded (the code ``m3l.run`` and ``m3l.evaluation.evaluate`` use for a run tha
 from __future__ import annotations
 
 import argparse
+import datetime
 import pickle
 import pickletools
-import re
+import random
 import sys
 import warnings
 import zipfile
 from collections import OrderedDict
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -42,12 +45,17 @@ from m3l.spec.schema import RunConfig, resolve_stored
 from m3l.spec.schema import config_hash as compute_hash
 from m3l.methods import get_method
 from m3l.models.policy import M3LPolicy
+from m3l.runs.rundir import STEP_RE, RunDir
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from m3l.algo import PPOMAE
 
 FORMAT = "m3l-checkpoint-v2"
 LEGACY_FORMAT = "m3l-checkpoint-v1"  # pickled numpy arrays and spaces: loadable only when trusted
 REQUIRED = ("format", "config", "config_hash", "num_timesteps", "policy", "optimizers", "vecnormalize",
             "rng", "spaces", "complete")
-STEP_RE = re.compile(r"^step_(\d+)\.pt$")
 EXIT_UNUSABLE = 4  # a checkpoint that cannot be read or upgraded; m3l.run and m3l.evaluation.evaluate use it too
 
 
@@ -119,7 +127,7 @@ def _decode(obj: Any) -> Any:
 
 
 def checkpoint_path(run_dir: str | Path, step: int) -> Path:
-    return Path(run_dir) / "checkpoints" / f"step_{step}.pt"
+    return RunDir(run_dir).checkpoint(step)
 
 
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
@@ -197,11 +205,7 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
 
 def list_checkpoints(run_dir: str | Path) -> list[Path]:
     """Checkpoints of a run, oldest first (evaluation takes the last 4)."""
-    folder = Path(run_dir) / "checkpoints"
-    if not folder.is_dir():
-        return []
-    found = [(int(m.group(1)), p) for p in folder.iterdir() if (m := STEP_RE.match(p.name))]
-    return [p for _, p in sorted(found)]
+    return RunDir(run_dir).checkpoint_files()
 
 
 def latest_valid_checkpoint(run_dir: str | Path, config_hash: str | None = None) -> tuple[Path, dict] | None:
@@ -217,6 +221,56 @@ def latest_valid_checkpoint(run_dir: str | Path, config_hash: str | None = None)
             continue
         return path, payload
     return None
+
+
+# --- the learning state of a run <-> a payload ---------------------------------------------------------
+
+def capture(model: PPOMAE, env: VecNormalize, cfg: RunConfig, iteration: int) -> dict[str, Any]:
+    """Everything a resume needs, taken between an update and the next rollout (the rollout buffer
+    is empty then): weights, optimizers, VecNormalize's statistics, every RNG, the counters."""
+    rng = {
+        "python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
+        "mae": model.mae_generator.get_state(), "buffer": model.rollout_buffer.rng.bit_generator.state,
+    }
+    if torch.cuda.is_available():
+        rng["cuda"] = torch.cuda.get_rng_state_all()
+    return {
+        "config": cfg.to_dict(), "config_hash": cfg.config_hash(), "num_timesteps": int(model.num_timesteps),
+        "n_updates": int(model._n_updates), "iteration": iteration, "episode_num": int(model._episode_num),
+        "policy": model.policy.state_dict(),
+        "optimizers": {
+            "policy": model.policy.optimizer.state_dict(),
+            "mae": model.mae_optimizer.state_dict() if model.mae_optimizer is not None else None,
+        },
+        "vecnormalize": {"ret_rms": vars(env.ret_rms).copy(), "obs_rms": env.__dict__.get("obs_rms"),
+                         "training": env.training},
+        "rng": rng,
+        "spaces": {"observation": model.observation_space, "action": model.action_space},
+        "saved_at": datetime.datetime.now(datetime.UTC).isoformat(),
+    }
+
+
+def restore(model: PPOMAE, env: VecNormalize, payload: dict[str, Any]) -> int:
+    """Put a loaded payload back into a freshly built learner and its env; returns the iteration."""
+    model.policy.load_state_dict(payload["policy"])
+    model.policy.optimizer.load_state_dict(payload["optimizers"]["policy"])
+    if model.mae_optimizer is not None:
+        model.mae_optimizer.load_state_dict(payload["optimizers"]["mae"])
+    vars(env.ret_rms).update(payload["vecnormalize"]["ret_rms"])
+    if payload["vecnormalize"]["obs_rms"] is not None:
+        env.obs_rms = payload["vecnormalize"]["obs_rms"]
+    model.num_timesteps = payload["num_timesteps"]
+    model._n_updates = payload["n_updates"]
+    model._episode_num = payload["episode_num"]
+    rng = payload["rng"]
+    random.setstate(rng["python"])
+    np.random.set_state(rng["numpy"])
+    torch.set_rng_state(rng["torch"])
+    if "cuda" in rng and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(rng["cuda"])
+    model.mae_generator.set_state(rng["mae"])
+    model.rollout_buffer.rng.bit_generator.state = rng["buffer"]
+    return payload["iteration"]
 
 
 def policy_kwargs(cfg: RunConfig) -> dict[str, Any]:
