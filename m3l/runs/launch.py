@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import fcntl
-import inspect
 import math
 import os
 import shutil
@@ -36,14 +35,14 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-import m3l.runs.train
 from m3l.runs import cost
+from m3l.runs.rundir import RunDir
 from m3l.spec.schema import LoggingConfig, RunConfig, SlurmConfig, Spec, cpus_for
-from m3l.runs.train import is_done
+from m3l.runs.train import TrainingInterrupted, train_run
 
 
 def parse_extra_flags(flags: Sequence[str]) -> dict[str, Any]:
@@ -118,7 +117,7 @@ def run_lock(run_dir: str | Path, wait_s: float = 0.0, poll_s: float = 2.0) -> I
     duplicate job waits up to ``wait_s`` and then raises :class:`RunLockedError` rather than
     training the same run twice into the same files.
     """
-    path = Path(run_dir) / ".train.lock"
+    path = RunDir(run_dir).lock
     path.parent.mkdir(parents=True, exist_ok=True)
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
@@ -203,14 +202,6 @@ class StopRequest:
         self._idle.set()
 
 
-class _NeverRaised(Exception):
-    pass
-
-
-def _train_accepts_stop(train_run: Callable[..., Any]) -> bool:
-    return "stop" in inspect.signature(train_run).parameters
-
-
 def slurm_job_id() -> str:
     """The id users see (``123_4`` for array task 4), or "-" outside SLURM."""
     env = os.environ
@@ -233,23 +224,17 @@ class TrainJob:
 
     def __call__(self, cfg_dict: dict[str, Any], run_dir: str,
                  logging: dict[str, Any] | None = None) -> dict[str, Any]:
-        train_run = m3l.runs.train.train_run
-        # raised by train_run(stop=...) after its checkpoint at the safe point
-        interrupted = getattr(m3l.runs.train, "TrainingInterrupted", _NeverRaised)
-
         cfg = RunConfig.model_validate(cfg_dict)
         sinks = LoggingConfig.model_validate(logging) if logging is not None else None
         print(f"m3l: {cfg.run_id} -> {run_dir} (job {slurm_job_id()}, "
               f"restart {os.environ.get('SLURM_RESTART_COUNT', '0')})", file=sys.stderr, flush=True)
         # The lock wait covers a double spawn whose twin is still shutting down.
         with run_lock(run_dir, wait_s=self.lock_wait_s):
-            if not _train_accepts_stop(train_run):  # older train_run: submitit's plain handler
-                return train_run(cfg, run_dir, progress=False)
             stop = StopRequest(self.grace_s)
             stop.install()
             try:
                 return train_run(cfg, run_dir, progress=False, stop=stop.requested, logging=sinks)
-            except interrupted as err:
+            except TrainingInterrupted as err:  # raised after its checkpoint at the safe point
                 print(f"m3l: {err}; requeuing", file=sys.stderr, flush=True)
                 stop.hand_over()  # checkpoint saved: requeue now
                 raise  # not reached
@@ -337,7 +322,7 @@ def launch(runs: list[RunConfig], spec: Spec, args: argparse.Namespace,
         print("error: --launcher slurm needs SLURM's sbatch on PATH (run on the cluster's login node)",
               file=sys.stderr)
         return 2
-    todo = [cfg for cfg in runs if not is_done(cfg.run_dir(args.results_root))]
+    todo = [cfg for cfg in runs if not RunDir(cfg.run_dir(args.results_root)).is_done]
     for cfg in runs:
         if cfg not in todo:
             print(f"{cfg.run_id}: done, not submitted", file=sys.stderr)
