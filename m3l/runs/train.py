@@ -16,13 +16,13 @@ import datetime
 import json
 import math
 import os
-import random
 import signal
 import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from multiprocessing import resource_tracker
 from pathlib import Path
 from typing import Any
@@ -38,13 +38,8 @@ from tqdm.auto import tqdm
 
 from m3l.algo import PPOMAE, CompactDictRolloutBuffer
 from m3l.atomic import atomic_write_json, atomic_write_text
-from m3l.runs.checkpoint import (  # build_policy, policy_kwargs: importable from here as before
-    build_policy,  # noqa: F401
-    checkpoint_path,
-    latest_valid_checkpoint,
-    policy_kwargs,
-    save_checkpoint,
-)
+from m3l.runs.checkpoint import capture, latest_valid_checkpoint, policy_kwargs, restore, save_checkpoint
+from m3l.runs.rundir import RunDir
 from m3l.spec.schema import resolve_stored
 from m3l.runs.device import describe_device, resolve_device, startup_line
 from m3l.envs.factory import make_vec_env
@@ -53,11 +48,13 @@ from m3l.models.policy import M3LPolicy
 from m3l.spec.load import LoggingConfig, RunConfig, diff_configs
 from m3l.runs.tracking import log_iteration, make_logger
 
-LOG_COLUMNS = [
-    "env_steps", "iteration", "episode_return", "episode_length", "success_rate", "rep_loss",
-    "rec_image", "rec_tactile", "pg_loss", "value_loss", "entropy_loss", "approx_kl", "clip_fraction",
-    "explained_variance", "std", "fps", "rollout_fps", "update_seconds", "wall_time",
-]
+# train_log.csv's columns, by group; their order is the file's (old logs are read by it)
+PROGRESS_COLUMNS = ["env_steps", "iteration"]
+EPISODE_COLUMNS = ["episode_return", "episode_length", "success_rate"]  # over sb3's recent episodes
+UPDATE_COLUMNS = ["rep_loss", "rec_image", "rec_tactile", "pg_loss", "value_loss", "entropy_loss",
+                  "approx_kl", "clip_fraction", "explained_variance", "std"]  # PPOMAE.train_stats' keys
+SPEED_COLUMNS = ["fps", "rollout_fps", "update_seconds", "wall_time"]
+LOG_COLUMNS = [*PROGRESS_COLUMNS, *EPISODE_COLUMNS, *UPDATE_COLUMNS, *SPEED_COLUMNS]
 
 
 class TrainingInterrupted(RuntimeError):
@@ -152,12 +149,12 @@ def make_training_env(cfg: RunConfig) -> VecNormalize:
 RECORD_KEYS = ("config_hash", "devices_used")
 
 
-def stored_config_differences(cfg: RunConfig, run_dir: str | Path) -> list[str]:
+def stored_config_differences(cfg: RunConfig, run_dir: str | os.PathLike[str]) -> list[str]:
     """Fields where ``run_dir``'s config.yaml differs from ``cfg`` (stored config read through
     today's schema, the trainer's records left out). The one comparison behind every refusal:
     training, evaluation, dry-run and aggregation. Read-only, so that a dry run or a report never
     touches a directory a trainer may be using; a directory without config.yaml is unbound."""
-    config_file = Path(run_dir) / "config.yaml"
+    config_file = RunDir(run_dir).config
     if not config_file.is_file():
         return []
     stored = yaml.safe_load(config_file.read_text()) or {}
@@ -166,13 +163,13 @@ def stored_config_differences(cfg: RunConfig, run_dir: str | Path) -> list[str]:
     return diff_configs(resolve_stored(stored), cfg.to_dict())
 
 
-def prepare_run_dir(cfg: RunConfig, run_dir: str | Path) -> Path:
+def prepare_run_dir(cfg: RunConfig, run_dir: str | os.PathLike[str]) -> Path:
     """Bind ``run_dir`` to ``cfg``: write config.yaml on first use, refuse a different config later."""
-    run_dir = Path(run_dir)
+    run = RunDir(run_dir)
+    run_dir = run.path
     run_dir.mkdir(parents=True, exist_ok=True)
-    config_file = run_dir / "config.yaml"
     current = {**cfg.to_dict(), "config_hash": cfg.config_hash()}
-    if config_file.exists():
+    if run.config.exists():
         differing = stored_config_differences(cfg, run_dir)
         if differing:
             raise ConfigMismatchError(
@@ -180,29 +177,25 @@ def prepare_run_dir(cfg: RunConfig, run_dir: str | Path) -> Path:
                 "Use another experiment name or results root, or delete the directory."
             )
     else:
-        atomic_write_text(config_file, yaml.safe_dump(current, sort_keys=False))
-    for stale in (run_dir / "checkpoints").glob(".*.tmp.*") if (run_dir / "checkpoints").is_dir() else []:
+        atomic_write_text(run.config, yaml.safe_dump(current, sort_keys=False))
+    for stale in run.partial_writes():
         stale.unlink(missing_ok=True)  # left by a kill during a checkpoint write
     return run_dir
 
 
-def record_device(run_dir: str | Path, info: dict[str, Any], step: int) -> None:
+def record_device(run_dir: str | os.PathLike[str], info: dict[str, Any], step: int) -> None:
     """Note in config.yaml's ``devices_used`` the device this session trains on from ``step``.
 
     ``train.device`` says what was asked for and is part of the config; this says what ran, and a
     run resumed elsewhere (another node, another torch) gets a new entry rather than a silent edit.
     """
-    config_file = Path(run_dir) / "config.yaml"
+    config_file = RunDir(run_dir).config
     stored = yaml.safe_load(config_file.read_text()) or {}
     used = list(stored.get("devices_used") or [])
     if used and {k: v for k, v in used[-1].items() if k != "from_step"} == info:
         return
     stored["devices_used"] = [*used, {"from_step": int(step), **info}]
     atomic_write_text(config_file, yaml.safe_dump(stored, sort_keys=False))
-
-
-def is_done(run_dir: str | Path) -> bool:
-    return (Path(run_dir) / "done.json").exists()
 
 
 def _truncate_log(path: Path, max_step: int) -> None:
@@ -215,56 +208,9 @@ def _truncate_log(path: Path, max_step: int) -> None:
     atomic_write_text(path, "\n".join(lines) + "\n")
 
 
-# --- state capture / restore ------------------------------------------------------------------------
-
-def _capture(model: PPOMAE, env: VecNormalize, cfg: RunConfig, iteration: int) -> dict[str, Any]:
-    rng = {
-        "python": random.getstate(), "numpy": np.random.get_state(), "torch": th.get_rng_state(),
-        "mae": model.mae_generator.get_state(), "buffer": model.rollout_buffer.rng.bit_generator.state,
-    }
-    if th.cuda.is_available():
-        rng["cuda"] = th.cuda.get_rng_state_all()
-    return {
-        "config": cfg.to_dict(), "config_hash": cfg.config_hash(), "num_timesteps": int(model.num_timesteps),
-        "n_updates": int(model._n_updates), "iteration": iteration, "episode_num": int(model._episode_num),
-        "policy": model.policy.state_dict(),
-        "optimizers": {
-            "policy": model.policy.optimizer.state_dict(),
-            "mae": model.mae_optimizer.state_dict() if model.mae_optimizer is not None else None,
-        },
-        "vecnormalize": {"ret_rms": vars(env.ret_rms).copy(), "obs_rms": env.__dict__.get("obs_rms"),
-                         "training": env.training},
-        "rng": rng,
-        "spaces": {"observation": model.observation_space, "action": model.action_space},
-        "saved_at": datetime.datetime.now(datetime.UTC).isoformat(),
-    }
-
-
-def _restore(model: PPOMAE, env: VecNormalize, payload: dict[str, Any]) -> int:
-    model.policy.load_state_dict(payload["policy"])
-    model.policy.optimizer.load_state_dict(payload["optimizers"]["policy"])
-    if model.mae_optimizer is not None:
-        model.mae_optimizer.load_state_dict(payload["optimizers"]["mae"])
-    vars(env.ret_rms).update(payload["vecnormalize"]["ret_rms"])
-    if payload["vecnormalize"]["obs_rms"] is not None:
-        env.obs_rms = payload["vecnormalize"]["obs_rms"]
-    model.num_timesteps = payload["num_timesteps"]
-    model._n_updates = payload["n_updates"]
-    model._episode_num = payload["episode_num"]
-    rng = payload["rng"]
-    random.setstate(rng["python"])
-    np.random.set_state(rng["numpy"])
-    th.set_rng_state(rng["torch"])
-    if "cuda" in rng and th.cuda.is_available():
-        th.cuda.set_rng_state_all(rng["cuda"])
-    model.mae_generator.set_state(rng["mae"])
-    model.rollout_buffer.rng.bit_generator.state = rng["buffer"]
-    return payload["iteration"]
-
-
 # --- the run ----------------------------------------------------------------------------------------
 
-def resume_step(run_dir: str | Path, cfg: RunConfig) -> int:
+def resume_step(run_dir: str | os.PathLike[str], cfg: RunConfig) -> int:
     """The step a rerun of ``cfg`` in ``run_dir`` resumes from: its newest valid checkpoint's, or 0."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # skipped files are reported when the rerun resumes
@@ -327,7 +273,153 @@ def _progress_line(cfg: RunConfig, steps: int, row: dict[str, Any], rate: float)
             f"return {fmt(row['episode_return'], '.3g')}, success {fmt(row['success_rate'], '.2f')}, ETA {eta}")
 
 
-def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
+# --- the phases of one iteration: collect, update, log, checkpoint, report, stop --------------------
+
+def _resume(cfg: RunConfig, run_dir: RunDir, model: PPOMAE, env: VecNormalize) -> tuple[int, Path | None]:
+    """The learning state of the newest valid checkpoint, if there is one; then the env seeds.
+    Returns the iteration reached and the checkpoint resumed from (None for a fresh start)."""
+    iteration, resumed_from = 0, None
+    found = latest_valid_checkpoint(run_dir, cfg.config_hash())
+    if found is not None:
+        resumed_from, payload = found
+        iteration = restore(model, env, payload)
+        _say(f"{cfg.run_id}: resuming from step {model.num_timesteps:,} ({resumed_from})")
+    # Env i resets with base + i; the base is derived rather than the bare seed so that run
+    # seeds never share env streams (seed 0's env 1 == seed 1's env 0 with seed + rank), and
+    # it moves with the step so that a resumed run does not replay its first episodes.
+    env.seed(derived_seed(cfg.seed, 3, model.num_timesteps))
+    return iteration, resumed_from
+
+
+def _collect(model: PPOMAE, callback: BaseCallback) -> float | None:
+    """One rollout into the buffer; its seconds, or None when a callback ended training."""
+    start = time.time()
+    if not model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps):
+        return None
+    return time.time() - start
+
+
+def _update(model: PPOMAE, total: int) -> float:
+    """The PPO (and representation) update on the rollout just collected; its seconds."""
+    start = time.time()
+    model._update_current_progress_remaining(model.num_timesteps, total)
+    model.train()
+    return time.time() - start
+
+
+def _log_row(model: PPOMAE, iteration: int, steps: int, rollout_s: float, update_s: float,
+             wall_s: float) -> dict[str, Any]:
+    """One train_log.csv row: where the run is, its recent episodes, the update's statistics
+    (NaN for those the method does not compute) and its speed."""
+    stats = model.train_stats
+    return {
+        "env_steps": model.num_timesteps, "iteration": iteration,
+        "episode_return": _mean(ep["r"] for ep in model.ep_info_buffer),
+        "episode_length": _mean(ep["l"] for ep in model.ep_info_buffer),
+        "success_rate": _mean(model.ep_success_buffer),
+        **{column: stats.get(column, math.nan) for column in UPDATE_COLUMNS},
+        "fps": steps / (rollout_s + update_s), "rollout_fps": steps / rollout_s, "update_seconds": update_s,
+        "wall_time": wall_s,
+    }
+
+
+@contextlib.contextmanager
+def _train_log(path: Path, resumed_at: int) -> Iterator[Callable[[dict[str, Any]], None]]:
+    """train_log.csv open for appending, as a function that writes one row and fsyncs it.
+
+    Rows after ``resumed_at`` (the step resumed from, 0 for a fresh start: no row has 0 env
+    steps) are dropped first, since those steps are redone; the header is written once."""
+    _truncate_log(path, resumed_at)
+    new = not path.exists()
+    with open(path, "a", newline="") as log_file:
+        writer = csv.DictWriter(log_file, LOG_COLUMNS)
+        if new:
+            writer.writeheader()
+
+        def write(row: dict[str, Any]) -> None:
+            writer.writerow(row)
+            log_file.flush()
+            os.fsync(log_file.fileno())
+
+        yield write
+
+
+@dataclass
+class _Checkpoints:
+    """The one way a run saves its learning state: at each ``checkpoint_every`` boundary it
+    crosses, at its last step, and when asked to stop; never twice at one step."""
+
+    cfg: RunConfig
+    run_dir: RunDir
+    model: PPOMAE
+    env: VecNormalize
+    last: int  # the step of the newest checkpoint this session knows of
+
+    def due(self) -> bool:
+        steps, every = self.model.num_timesteps, self.cfg.train.checkpoint_every
+        return steps // every > self.last // every or steps >= self.cfg.train.total_steps
+
+    def save(self, iteration: int) -> None:
+        steps = self.model.num_timesteps
+        if steps != self.last:
+            save_checkpoint(self.run_dir.checkpoint(steps), capture(self.model, self.env, self.cfg, iteration))
+            self.last = steps
+
+
+def _report(cfg: RunConfig, bar: tqdm, row: dict[str, Any], first_step: int, start: float) -> None:
+    steps = row["env_steps"]
+    bar.update(steps - bar.n)
+    _say(_progress_line(cfg, steps, row, (steps - first_step) / max(time.time() - start, 1e-9)))
+    bar.set_postfix(ret=f"{row['episode_return']:.3g}", fps=f"{row['fps']:.1f}")
+
+
+def _learn(cfg: RunConfig, run_dir: RunDir, model: PPOMAE, env: VecNormalize, logger: Any, bar: tqdm,
+           iteration: int, stop: Callable[[], bool] | None) -> None:
+    """Iterate until ``total_steps``: sb3's ``learn()`` unrolled (see the module docstring)."""
+    total = cfg.train.total_steps
+    _, callback = model._setup_learn(total - model.num_timesteps, _StepProgress(bar), reset_num_timesteps=False)
+    callback.on_training_start(locals(), globals())
+    checkpoints = _Checkpoints(cfg, run_dir, model, env, last=model.num_timesteps)
+    first_step, start = model.num_timesteps, time.time()
+    with _train_log(run_dir.train_log, first_step) as write_row:
+        while model.num_timesteps < total:
+            before = model.num_timesteps
+            rollout_s = _collect(model, callback)
+            if rollout_s is None:
+                break
+            update_s = _update(model, total)
+            iteration += 1
+            row = _log_row(model, iteration, model.num_timesteps - before, rollout_s, update_s,
+                           time.time() - start)
+            write_row(row)
+            log_iteration(logger, row, model.num_timesteps)
+            if checkpoints.due():
+                checkpoints.save(iteration)
+            _report(cfg, bar, row, first_step, start)
+            if stop is not None and model.num_timesteps < total and stop():
+                checkpoints.save(iteration)  # nothing to do where this step was just saved
+                bar.close()
+                raise TrainingInterrupted(f"{cfg.run_id}: stopped on request at {model.num_timesteps} "
+                                          "env steps, checkpoint saved")
+    bar.close()
+    callback.on_training_end()
+
+
+def _finish(cfg: RunConfig, run_dir: RunDir, model: PPOMAE, resumed_from: Path | None) -> dict[str, Any]:
+    """done.json, the run's last write: from then on every stage takes the run as finished."""
+    summary = {
+        "run_id": cfg.run_id, "env_steps": int(model.num_timesteps), "config_hash": cfg.config_hash(),
+        "checkpoint": str(run_dir.checkpoint(model.num_timesteps).relative_to(run_dir.path)),
+        "resumed_from": str(resumed_from) if resumed_from else None,
+        "finished_at": datetime.datetime.now(datetime.UTC).isoformat(),
+    }
+    atomic_write_json(run_dir.done, summary)
+    return summary
+
+
+# --- the run ----------------------------------------------------------------------------------------
+
+def train_run(cfg: RunConfig, run_dir: str | os.PathLike[str], progress: bool = True,
               stop: Callable[[], bool] | None = None,
               logging: LoggingConfig | None = None) -> dict[str, Any]:
     """Train (or resume, or skip if finished) one run into ``run_dir``; returns done.json's content.
@@ -340,9 +432,9 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
     A Ctrl-C raises :class:`RunInterrupted` (a KeyboardInterrupt) that says where a rerun resumes.
     """
     device = resolve_device(cfg.train.device, "train.device")  # before anything is created
-    run_dir = prepare_run_dir(cfg, run_dir)
-    if is_done(run_dir):
-        return json.loads((run_dir / "done.json").read_text())
+    run_dir = RunDir(prepare_run_dir(cfg, run_dir))
+    if run_dir.is_done:
+        return json.loads(run_dir.done.read_text())
     if cfg.train.torch_threads:
         th.set_num_threads(cfg.train.torch_threads)
     device_info = describe_device(device, cfg.train.device, precision(cfg))
@@ -353,86 +445,14 @@ def train_run(cfg: RunConfig, run_dir: str | Path, progress: bool = True,
     interrupted = False
     try:
         model = build_model(cfg, env, device)
-        iteration, resumed_from = 0, None
-        found = latest_valid_checkpoint(run_dir, cfg.config_hash())
-        if found is not None:
-            resumed_from, payload = found
-            iteration = _restore(model, env, payload)
-            _say(f"{cfg.run_id}: resuming from step {model.num_timesteps:,} ({resumed_from})")
+        iteration, resumed_from = _resume(cfg, run_dir, model, env)
         record_device(run_dir, device_info, model.num_timesteps)
-        logger = make_logger(cfg, run_dir, logging, model.num_timesteps if found else None)
+        logger = make_logger(cfg, run_dir, logging, model.num_timesteps if resumed_from else None)
         model.set_logger(logger)
-        # Env i resets with base + i; the base is derived rather than the bare seed so that run
-        # seeds never share env streams (seed 0's env 1 == seed 1's env 0 with seed + rank), and
-        # it moves with the step so that a resumed run does not replay its first episodes.
-        env.seed(derived_seed(cfg.seed, 3, model.num_timesteps))
-        log_path = run_dir / "train_log.csv"
-        _truncate_log(log_path, model.num_timesteps if found else -1)
-
-        total = cfg.train.total_steps
-        bar = tqdm(total=total, initial=model.num_timesteps, desc=cfg.run_id, unit="step",
+        bar = tqdm(total=cfg.train.total_steps, initial=model.num_timesteps, desc=cfg.run_id, unit="step",
                    disable=not progress, dynamic_ncols=True)
-        _, callback = model._setup_learn(total - model.num_timesteps, _StepProgress(bar), reset_num_timesteps=False)
-        callback.on_training_start(locals(), globals())
-        last_ckpt = first_step = model.num_timesteps
-        every = cfg.train.checkpoint_every
-        new_log = not log_path.exists()
-        start = time.time()
-        with open(log_path, "a", newline="") as log_file:
-            writer = csv.DictWriter(log_file, LOG_COLUMNS)
-            if new_log:
-                writer.writeheader()
-            while model.num_timesteps < total:
-                before, t0 = model.num_timesteps, time.time()
-                if not model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps):
-                    break
-                t1 = time.time()
-                model._update_current_progress_remaining(model.num_timesteps, total)
-                model.train()
-                t2 = time.time()
-                iteration += 1
-                steps = model.num_timesteps - before
-                s = model.train_stats
-                row = {
-                    "env_steps": model.num_timesteps, "iteration": iteration,
-                    "episode_return": _mean(ep["r"] for ep in model.ep_info_buffer),
-                    "episode_length": _mean(ep["l"] for ep in model.ep_info_buffer),
-                    "success_rate": _mean(model.ep_success_buffer),
-                    **{k: s.get(k, math.nan) for k in LOG_COLUMNS[5:15]},
-                    "fps": steps / (t2 - t0), "rollout_fps": steps / (t1 - t0), "update_seconds": t2 - t1,
-                    "wall_time": time.time() - start,
-                }
-                writer.writerow(row)
-                log_file.flush()
-                os.fsync(log_file.fileno())
-                log_iteration(logger, row, model.num_timesteps)
-                finished = model.num_timesteps >= total
-                if model.num_timesteps // every > last_ckpt // every or finished:
-                    save_checkpoint(checkpoint_path(run_dir, model.num_timesteps), _capture(model, env, cfg, iteration))
-                    last_ckpt = model.num_timesteps
-                bar.update(model.num_timesteps - bar.n)
-                _say(_progress_line(cfg, model.num_timesteps, row,
-                                    (model.num_timesteps - first_step) / max(time.time() - start, 1e-9)))
-                if stop is not None and not finished and stop():
-                    if last_ckpt != model.num_timesteps:
-                        save_checkpoint(checkpoint_path(run_dir, model.num_timesteps),
-                                        _capture(model, env, cfg, iteration))
-                        last_ckpt = model.num_timesteps
-                    bar.close()
-                    raise TrainingInterrupted(f"{cfg.run_id}: stopped on request at {model.num_timesteps} "
-                                              "env steps, checkpoint saved")
-                bar.set_postfix(ret=f"{_mean(ep['r'] for ep in model.ep_info_buffer):.3g}",
-                                fps=f"{steps / (t2 - t0):.1f}")
-        bar.close()
-        callback.on_training_end()
-        summary = {
-            "run_id": cfg.run_id, "env_steps": int(model.num_timesteps), "config_hash": cfg.config_hash(),
-            "checkpoint": str(checkpoint_path(run_dir, model.num_timesteps).relative_to(run_dir)),
-            "resumed_from": str(resumed_from) if resumed_from else None,
-            "finished_at": datetime.datetime.now(datetime.UTC).isoformat(),
-        }
-        atomic_write_json(run_dir / "done.json", summary)
-        return summary
+        _learn(cfg, run_dir, model, env, logger, bar, iteration, stop)
+        return _finish(cfg, run_dir, model, resumed_from)
     except KeyboardInterrupt:
         interrupted = True
         if bar is not None:
