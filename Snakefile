@@ -44,6 +44,7 @@ if config.get("preload"):
 
 from m3l.figures import report as rp
 from m3l.evaluation.evaluate import spec_eval_config
+from m3l.runs.rundir import RunDir
 from m3l.spec.load import load_spec
 
 
@@ -102,7 +103,7 @@ def figure_inputs(wildcards):
     if name == "frame_stack":
         return [f"{ROOT}/{FS_EXP}/curves.csv"]
     if name == "mae_reconstruction":
-        return [] if MAE_RUN is None else [str(MAE_RUN.run_dir(ROOT) / "done.json")]
+        return [] if MAE_RUN is None else [str(RunDir(MAE_RUN.run_dir(ROOT)).done)]
     return []  # env figures depend on code only
 
 
@@ -121,7 +122,7 @@ rule all:
 
 rule train:
     output:
-        f"{ROOT}/{{run}}/done.json",
+        f"{ROOT}/{{run}}/{RunDir.DONE}",
     params:
         config_hash=lambda w: RUNS[w.run][1].config_hash(),
         spec=lambda w: RUNS[w.run][0],
@@ -138,10 +139,10 @@ rule train:
 
 rule evaluate:
     input:
-        f"{ROOT}/{{run}}/done.json",
+        f"{ROOT}/{{run}}/{RunDir.DONE}",
     output:
-        f"{ROOT}/{{run}}/eval.csv",
-        f"{ROOT}/{{run}}/eval.json",
+        f"{ROOT}/{{run}}/{RunDir.EVAL_CSV}",
+        f"{ROOT}/{{run}}/{RunDir.EVAL_JSON}",
     params:
         config_hash=lambda w: RUNS[w.run][1].config_hash(),
         eval_hash=lambda w: RUNS[w.run][2],
@@ -159,7 +160,7 @@ rule evaluate:
 
 rule aggregate:
     input:
-        lambda w: [f"{ROOT}/{r}/eval.csv" for r in run_dirs(w.exp)],
+        lambda w: [f"{ROOT}/{r}/{RunDir.EVAL_CSV}" for r in run_dirs(w.exp)],
     output:
         [f"{ROOT}/{{exp}}/{name}" for name in rp.TABLES],
     params:
@@ -205,14 +206,14 @@ rule figure:
 # videos/index.csv last; rerun when the run's config or the eval block changes.
 rule videos:
     input:
-        [f"{ROOT}/{r}/videos/index.csv" for r in run_dirs(MAIN)],
+        [f"{ROOT}/{r}/{RunDir.VIDEO_INDEX}" for r in run_dirs(MAIN)],
 
 
 rule video:
     input:
-        f"{ROOT}/{{run}}/done.json",
+        f"{ROOT}/{{run}}/{RunDir.DONE}",
     output:
-        f"{ROOT}/{{run}}/videos/index.csv",
+        f"{ROOT}/{{run}}/{RunDir.VIDEO_INDEX}",
     params:
         config_hash=lambda w: RUNS[w.run][1].config_hash(),
         eval_hash=lambda w: RUNS[w.run][2],

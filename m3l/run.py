@@ -54,11 +54,11 @@ from m3l.evaluation.evaluate import (
     spec_eval_config,
 )
 from m3l.runs.launch import RunLockedError, add_launcher_arguments, launch, run_lock
+from m3l.runs.rundir import RunDir
 from m3l.spec.load import RunConfig, SpecError, add_spec_arguments, load_spec, select
 from m3l.runs.train import (
     ConfigMismatchError,
     RunInterrupted,
-    is_done,
     prepare_run_dir,
     resume_step,
     train_run,
@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     try:  # a device that is not here: refused before a run directory is made or a run started
         if args.stage != "eval" and args.launcher != "slurm":  # SLURM jobs check on their node
             for cfg in runs:
-                if not is_done(cfg.run_dir(args.results_root)):
+                if not RunDir(cfg.run_dir(args.results_root)).is_done:
                     resolve_device(cfg.train.device, "train.device")
         if args.stage == "eval" or (args.stage == "all" and args.launcher != "slurm"):
             resolve_device(spec_eval_config(spec).device, "eval.device")
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
                 except ConfigMismatchError:
                     if not args.archive_stale:
                         raise
-                    stale = run_dir.with_name(f"{run_dir.name}.stale-{time.strftime('%Y%m%d-%H%M%S')}")
+                    stale = RunDir(run_dir).archived(time.strftime("%Y%m%d-%H%M%S"))
                     run_dir.rename(stale)
                     print(f"{cfg.run_id}: config changed, old run moved to {stale}", file=sys.stderr)
     except ConfigMismatchError as err:
@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         return launch(runs, spec, args)
     for i, cfg in enumerate(runs, 1):
         run_dir = cfg.run_dir(args.results_root)
-        if is_done(run_dir):
+        if RunDir(run_dir).is_done:
             print(f"[{i}/{len(runs)}] {cfg.run_id}: done, skipped", file=sys.stderr)
             continue
         print(f"[{i}/{len(runs)}] {cfg.run_id} -> {run_dir}", file=sys.stderr)

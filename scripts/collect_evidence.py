@@ -19,9 +19,10 @@ import subprocess
 from pathlib import Path
 
 from m3l.figures.report import figures_dir
+from m3l.runs.rundir import RunDir
 from m3l.spec.load import load_spec
 
-RUN_FILES = ("train_log.csv", "eval.csv", "eval.json", "config.yaml")
+RUN_FILES = (RunDir.TRAIN_LOG, RunDir.EVAL_CSV, RunDir.EVAL_JSON, RunDir.CONFIG)
 EXPERIMENT_FILES = ("summary.csv", "curves.csv")
 FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
 

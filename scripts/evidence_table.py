@@ -22,6 +22,8 @@ from pathlib import Path
 import pandas as pd
 import yaml
 
+from m3l.runs.rundir import RunDir
+
 ROOT = Path(__file__).resolve().parent.parent
 EVIDENCE = ROOT / "docs" / "evidence"
 README = EVIDENCE / "README.md"
@@ -30,8 +32,8 @@ BEGIN, END = "<!-- evidence-table:begin -->", "<!-- evidence-table:end -->"
 
 
 def run_dirs(root: Path = EVIDENCE) -> list[Path]:
-    return sorted(p.parent for p in root.rglob("eval.csv")
-                  if (p.parent / "config.yaml").is_file() and (p.parent / "train_log.csv").is_file())
+    return sorted(p.parent for p in root.rglob(RunDir.EVAL_CSV)
+                  if RunDir(p.parent).config.is_file() and RunDir(p.parent).train_log.is_file())
 
 
 def machine_of(run: Path, root: Path) -> str:
@@ -46,9 +48,9 @@ def machine_of(run: Path, root: Path) -> str:
 
 
 def row(run: Path, root: Path, shows: dict[str, str]) -> dict[str, str]:
-    cfg = yaml.safe_load((run / "config.yaml").read_text())
-    log = pd.read_csv(run / "train_log.csv")
-    ev = pd.read_csv(run / "eval.csv")
+    cfg = yaml.safe_load(RunDir(run).config.read_text())
+    log = pd.read_csv(RunDir(run).train_log)
+    ev = pd.read_csv(RunDir(run).eval_csv)
     by = ev.groupby("condition").agg(success=("success", "mean"), ret=("return", "mean"), n=("success", "size"))
 
     def cond(name: str) -> str:

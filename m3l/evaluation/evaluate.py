@@ -54,12 +54,13 @@ import m3l
 from m3l.evaluation import video
 from m3l.atomic import atomic_write_json, atomic_write_text
 from m3l.runs.checkpoint import EXIT_UNUSABLE, CheckpointError, list_checkpoints, load_policy
+from m3l.runs.rundir import RunDir
 from m3l.spec.schema import CONDITIONS, EvalConfig, RunConfig, Spec, SpecError, config_hash
 from m3l.runs.device import DeviceError, describe_device, resolve_device, startup_line
 from m3l.envs.factory import get_task, make_env
 from m3l.spec.load import add_spec_arguments, load_spec, select
 
-EVAL_FILE, PROVENANCE_FILE = "eval.csv", "eval.json"
+EVAL_FILE, PROVENANCE_FILE = RunDir.EVAL_CSV, RunDir.EVAL_JSON
 EVAL_PRECISION = "fp32"  # the checkpoints' training precision may differ; the forward here is fp32
 COLUMNS = ["task", "method", "seed", "checkpoint_step", "condition", "episode", "return", "success",
            "length", "frame_stack", "deterministic", "episode_seed"]
@@ -88,10 +89,10 @@ def select_checkpoints(run_id: str, run_dir: str | Path, n: int, require_done: b
                         f"python -m m3l.run SPEC --run {run_id})")
     found = list_checkpoints(run_dir)
     if not found:
-        raise EvalError(f"run {run_id}: no checkpoints in {run_dir / 'checkpoints'} (train it first: "
+        raise EvalError(f"run {run_id}: no checkpoints in {RunDir(run_dir).checkpoints} (train it first: "
                         f"python -m m3l.run SPEC --run {run_id})")
-    if require_done and not (run_dir / "done.json").exists():
-        raise EvalError(f"run {run_id}: training has not finished ({run_dir / 'done.json'} is missing; "
+    if require_done and not RunDir(run_dir).is_done:
+        raise EvalError(f"run {run_id}: training has not finished ({RunDir(run_dir).done} is missing; "
                         f"newest checkpoint {found[-1].name}); resume it with python -m m3l.run SPEC "
                         f"--run {run_id}, or set eval.require_done: false")
     return found[-n:]
@@ -198,7 +199,7 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
     try:
         for path in checkpoints:
             policy = checked_policy(cfg, path, device_info["device"])
-            step = int(path.stem.split("_")[1])
+            step = RunDir.step_of(path)
             used.append({"file": str(path.relative_to(run_dir)), "step": step, "sha256": sha256_file(path)})
             for condition, env in envs.items():
                 t0 = time.time()
@@ -233,9 +234,9 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
         "host": platform.node(), "seconds": round(time.time() - started, 2),
         "finished_at": datetime.datetime.now(datetime.UTC).isoformat(),
     }
-    out = run_dir / EVAL_FILE
+    out = RunDir(run_dir).eval_csv
     atomic_write_text(out, buffer.getvalue())
-    atomic_write_json(run_dir / PROVENANCE_FILE, provenance)
+    atomic_write_json(RunDir(run_dir).eval_json, provenance)
     return out
 
 
@@ -267,8 +268,8 @@ def evaluate_spec(spec: Spec, runs: list[RunConfig], results_root: str | Path = 
 
 
 def _up_to_date(run_dir: Path, cfg: RunConfig, eval_cfg: EvalConfig) -> bool:
-    prov = run_dir / PROVENANCE_FILE
-    if not (prov.exists() and (run_dir / EVAL_FILE).exists()):
+    prov = RunDir(run_dir).eval_json
+    if not (prov.exists() and RunDir(run_dir).eval_csv.exists()):
         return False
     data = json.loads(prov.read_text())
     return data.get("config_hash") == cfg.config_hash() and data.get("eval_hash") == eval_cfg.config_hash()
@@ -288,20 +289,19 @@ def record_run_videos(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig,
     if episodes < 1:
         raise ValueError(f"videos need at least one episode, got {episodes}")
     run_dir, log = Path(run_dir), log or sys.stderr
-    out_dir = run_dir / video.VIDEO_DIR
     checkpoints, envs, device_info = _checkpoints_and_envs(cfg, run_dir, eval_cfg, log)
     n_sensors = get_task(cfg.task).num_tactile
     rows: list[dict[str, Any]] = []
     try:
         for path in checkpoints:
             policy = checked_policy(cfg, path, device_info["device"])
-            step = int(path.stem.split("_")[1])
+            step = RunDir.step_of(path)
             for condition, env in envs.items():
                 for k in range(episodes):
                     seed = episode_seed(eval_cfg.seed, cfg.seed, condition, k)
                     ep = video.record_episode(policy, env, seed, eval_cfg.deterministic)
                     title = f"{cfg.run_id}  step {step}  {condition} #{k}"
-                    file = video.write_mp4(out_dir / f"step_{step}" / f"{condition}_ep{k}.mp4",
+                    file = video.write_mp4(RunDir(run_dir).video(step, condition, k),
                                            video.episode_frames(ep, n_sensors, title))
                     rows.append({"checkpoint_step": step, "condition": condition, "episode": k,
                                  "episode_seed": seed, "return": ep.total, "success": ep.success,
@@ -316,7 +316,7 @@ def record_run_videos(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig,
     writer = csv.DictWriter(buffer, video.INDEX_COLUMNS, lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
-    index = out_dir / video.INDEX_FILE
+    index = RunDir(run_dir).video_index
     atomic_write_text(index, buffer.getvalue())
     return index
 

@@ -26,8 +26,6 @@ import numpy as np
 SCALE = 4  # 64x64 camera -> 256x256; 32x32 taxels -> 128x128
 CAPTION_HEIGHT = 32
 FPS = 20
-VIDEO_DIR = "videos"
-INDEX_FILE = "index.csv"
 INDEX_COLUMNS = ["checkpoint_step", "condition", "episode", "episode_seed", "return", "success", "length",
                  "frames", "file"]
 

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from m3l.runs.checkpoint import list_checkpoints
+from m3l.runs.rundir import RunDir
 from m3l.spec.schema import ENV_FIGURE_NAMES, MAEFigureConfig, ReportConfig, RunConfig, Spec, SpecError  # noqa: F401
 from m3l.spec.load import add_spec_arguments, load_spec
 
@@ -96,7 +97,7 @@ def refuse_stale_runs(spec: Spec, results_root: str | Path, runs: list[RunConfig
 def _eval_files(spec: Spec, results_root: str | Path) -> list[Path]:
     files, missing = [], []
     for cfg in spec.runs():
-        path = cfg.run_dir(results_root) / "eval.csv"
+        path = RunDir(cfg.run_dir(results_root)).eval_csv
         (files if path.is_file() else missing).append(path if path.is_file() else cfg.run_id)
     if missing:
         raise ReportError(f"experiment {spec.experiment}: {len(missing)} run(s) not evaluated "
@@ -108,7 +109,7 @@ def _eval_files(spec: Spec, results_root: str | Path) -> list[Path]:
 def _train_log_identities(spec: Spec, results_root: str | Path) -> dict[Path, dict]:
     out, missing = {}, []
     for cfg in spec.runs():
-        log = cfg.run_dir(results_root) / "train_log.csv"
+        log = RunDir(cfg.run_dir(results_root)).train_log
         if log.is_file():
             out[log] = {"task": cfg.task, "method": cfg.method, "seed": cfg.seed,
                         "frame_stack": cfg.train.frame_stack}
@@ -226,7 +227,7 @@ def _mae_figure(spec: Spec, results_root: str | Path, out: Path) -> Path:
     refuse_stale_runs(spec, results_root, [cfg])
     found = list_checkpoints(cfg.run_dir(results_root))
     if not found:
-        raise ReportError(f"run {cfg.run_id}: no checkpoints in {cfg.run_dir(results_root) / 'checkpoints'}")
+        raise ReportError(f"run {cfg.run_id}: no checkpoints in {RunDir(cfg.run_dir(results_root)).checkpoints}")
     return mae_reconstruction(found[-1], out / "mae_reconstruction.pdf", report_config(spec).mae.samples)
 
 

@@ -49,7 +49,8 @@ from m3l.runs.calibration import Calibration, Entry
 from m3l.runs.checkpoint import latest_valid_checkpoint
 from m3l.spec.schema import ModelConfig, RunConfig, SlurmConfig, cpus_for
 from m3l.methods import get_method
-from m3l.runs.train import is_done, stored_config_differences
+from m3l.runs.rundir import RunDir
+from m3l.runs.train import stored_config_differences
 
 
 @dataclass(frozen=True)
@@ -125,7 +126,7 @@ def run_state(cfg: RunConfig, run_dir: str | Path, *, count_steps: bool = True) 
     differs = stored_config_differences(cfg, run_dir)
     if differs:
         return RunState("stale", total=total, differs=tuple(differs))
-    if is_done(run_dir):
+    if RunDir(run_dir).is_done:
         return RunState("done", steps=total, total=total)
     if count_steps:
         found = latest_valid_checkpoint(run_dir, cfg.config_hash())

@@ -29,10 +29,10 @@ from typing import TYPE_CHECKING, Any
 
 from stable_baselines3.common.logger import KVWriter, Logger, TensorBoardOutputFormat
 
+from m3l.runs.rundir import RunDir
+
 if TYPE_CHECKING:
     from m3l.spec.schema import LoggingConfig, RunConfig, WandbConfig
-
-WANDB_ID_FILE = "wandb_id"
 
 # train_log.csv column -> logger key (train/* come from PPOMAE.train() itself)
 ITERATION_KEYS = {
@@ -86,12 +86,12 @@ def has_events(folder: str | Path) -> bool:
     return any(Path(folder).glob("events.out.tfevents.*"))
 
 
-def wandb_run_id(run_dir: str | Path, cfg: RunConfig) -> str:
+def wandb_run_id(run_dir: str | os.PathLike[str], cfg: RunConfig) -> str:
     """The run directory's W&B id: made once (path, config hash, time), then read back, so every
     job of this directory resumes the same W&B run and a new directory never does."""
     from m3l.atomic import atomic_write_text
 
-    path = Path(run_dir) / WANDB_ID_FILE
+    path = RunDir(run_dir).wandb_id
     if path.exists():
         return path.read_text().strip()
     seed = f"{Path(run_dir).resolve()}|{cfg.config_hash()}|{os.getpid()}|{os.times().elapsed}"
@@ -100,7 +100,7 @@ def wandb_run_id(run_dir: str | Path, cfg: RunConfig) -> str:
     return run_id
 
 
-def start_wandb(cfg: RunConfig, run_dir: str | Path, wandb_cfg: WandbConfig) -> Any:
+def start_wandb(cfg: RunConfig, run_dir: str | os.PathLike[str], wandb_cfg: WandbConfig) -> Any:
     """``wandb.init`` for one training run (the only place that imports wandb)."""
     try:
         import wandb
@@ -118,21 +118,21 @@ def start_wandb(cfg: RunConfig, run_dir: str | Path, wandb_cfg: WandbConfig) -> 
     )
 
 
-def make_logger(cfg: RunConfig, run_dir: str | Path, logging: LoggingConfig | None,
+def make_logger(cfg: RunConfig, run_dir: str | os.PathLike[str], logging: LoggingConfig | None,
                 resumed_at: int | None) -> Logger:
     """The sb3 logger of one run. ``resumed_at``: the step of the checkpoint being resumed (None
     for a fresh start, whose earlier events, if any, are all purged)."""
-    run_dir = Path(run_dir)
+    run_dir = RunDir(run_dir)
     tensorboard = True if logging is None else logging.tensorboard
     formats: list[KVWriter] = []
     if tensorboard:
         purge = None
-        if has_events(run_dir):
+        if has_events(run_dir.tensorboard):
             purge = 0 if resumed_at is None else resumed_at + 1
-        formats.append(ResumableTensorBoardFormat(run_dir, purge))
+        formats.append(ResumableTensorBoardFormat(run_dir.tensorboard, purge))
     if logging is not None and logging.wandb is not None:
         formats.append(WandbFormat(start_wandb(cfg, run_dir, logging.wandb)))
-    return Logger(folder=str(run_dir), output_formats=formats)
+    return Logger(folder=str(run_dir.path), output_formats=formats)
 
 
 def log_iteration(logger: Logger, row: dict[str, Any], step: int) -> None:

@@ -30,6 +30,7 @@ import pandas as pd
 from scipy import stats
 
 from m3l.atomic import atomic_write_text
+from m3l.runs.rundir import RunDir
 
 TASKS: tuple[str, ...] = ("insertion", "door", "hand")
 METHODS: tuple[str, ...] = ("m3l", "m3l_vision_policy", "sequential", "vision_only", "end_to_end")
@@ -70,7 +71,7 @@ def load_eval(paths: Iterable[str | os.PathLike] | str | os.PathLike) -> pd.Data
     75+ runs "column missing" alone is useless. Duplicate episodes (the same file listed twice, or
     a rerun appended to an old file) raise instead of silently double-weighting a seed.
     """
-    files = _as_files(paths, "eval.csv")
+    files = _as_files(paths, RunDir.EVAL_CSV)
     frames = [_read_eval_file(f) for f in files]
     df = pd.concat(frames, ignore_index=True)
     df = _harmonise_optional_ids(df)
@@ -150,9 +151,9 @@ def load_train_logs(
     """
     if isinstance(runs, Mapping):
         items = [(f, dict(ident)) for p, ident in runs.items()
-                 for f in _as_files([p], "train_log.csv")]
+                 for f in _as_files([p], RunDir.TRAIN_LOG)]
     else:
-        items = [(f, {}) for f in _as_files(runs, "train_log.csv")]
+        items = [(f, {}) for f in _as_files(runs, RunDir.TRAIN_LOG)]
     frames = [_read_train_log(f, ident) for f, ident in items]
     return _harmonise_optional_ids(pd.concat(frames, ignore_index=True))
 
