@@ -22,7 +22,7 @@ from m3l.runs.checkpoint import list_checkpoints, load_checkpoint, load_policy
 from m3l.envs.factory import make_env
 from m3l.run import main as run_main
 from m3l.spec.load import parse_spec
-from m3l.runs.train import ConfigMismatchError, train_run
+from m3l.runs.train import ConfigMismatchError, TrainingInterrupted, train_run
 
 HERE = Path(__file__).parent
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(HERE.parent)}
@@ -151,6 +151,31 @@ def test_corrupt_newest_checkpoint_falls_back(tmp_path):
         summary = train_run(cfg, run_dir, progress=False)
     assert summary["resumed_from"].endswith("step_128.pt")
     assert load_checkpoint(newest)["num_timesteps"] == 192
+
+
+def test_a_stop_request_checkpoints_the_step_reached_and_a_rerun_resumes_there(tmp_path):
+    """What SLURM's time-limit signal asks for (m3l.runs.launch.TrainJob): stop at the next safe
+    point with a checkpoint of that step, off the checkpoint_every grid, and no done.json."""
+    spec = parse_spec(yaml.safe_load(write_spec(tmp_path / "s.yaml", env={"vec_env": "dummy"},
+                                                train={"total_steps": 256, "checkpoint_every": 128}).read_text()))
+    cfg = spec.runs()[0]
+    run_dir = cfg.run_dir(tmp_path)
+    polls = []
+
+    def stop_at_once() -> bool:
+        polls.append(True)
+        return True
+
+    with pytest.raises(TrainingInterrupted, match="stopped on request at 64 env steps"):
+        train_run(cfg, run_dir, progress=False, stop=stop_at_once)
+    assert len(polls) == 1 and not (run_dir / "done.json").exists()
+    assert [p.name for p in list_checkpoints(run_dir)] == ["step_64.pt"]
+    assert load_checkpoint(list_checkpoints(run_dir)[-1])["iteration"] == 1
+    summary = train_run(cfg, run_dir, progress=False, stop=lambda: False)
+    assert summary["resumed_from"].endswith("step_64.pt") and summary["env_steps"] == 256
+    assert [p.name for p in list_checkpoints(run_dir)] == ["step_64.pt", "step_128.pt", "step_256.pt"]
+    assert [int(r["env_steps"]) for r in read_log(run_dir)] == [64, 128, 192, 256]
+    assert load_checkpoint(list_checkpoints(run_dir)[-1])["iteration"] == 4
 
 
 def test_changed_config_is_refused(tmp_path, capsys):
