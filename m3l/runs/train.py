@@ -6,6 +6,11 @@ buffer is empty and the whole learning state is the model, its optimizers, VecNo
 RNGs. Env simulator states are not saved; a resumed run starts fresh episodes from env seeds
 derived from (seed, step), so it continues the same experiment but is not bit-identical to an
 uninterrupted one.
+
+:func:`train_run` reads as its phases: resume (:func:`_resume`), then per iteration collect,
+update, log (train_log.csv, fsynced row by row, and the tracking sinks), checkpoint
+(:class:`_Checkpoints`, the one save path), report (:mod:`m3l.runs.progress`) and stop; done.json
+is written last. What a checkpoint holds is :func:`m3l.runs.checkpoint.capture`'s.
 """
 
 from __future__ import annotations
@@ -16,14 +21,10 @@ import datetime
 import json
 import math
 import os
-import signal
-import sys
-import threading
 import time
 import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from multiprocessing import resource_tracker
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,7 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.utils import LinearSchedule
-from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnvWrapper, VecNormalize
+from stable_baselines3.common.vec_env import VecNormalize
 from tqdm.auto import tqdm
 
 from m3l.algo import PPOMAE, CompactDictRolloutBuffer
@@ -42,6 +43,8 @@ from m3l.runs.checkpoint import capture, latest_valid_checkpoint, policy_kwargs,
 from m3l.runs.rundir import RunDir
 from m3l.spec.schema import resolve_stored
 from m3l.runs.device import describe_device, resolve_device, startup_line
+from m3l.runs.progress import StepProgress, report, say
+from m3l.runs.workers import close_envs, sigint_blocked
 from m3l.envs.factory import make_vec_env
 from m3l.methods import get_method
 from m3l.models.policy import M3LPolicy
@@ -113,31 +116,9 @@ def build_model(cfg: RunConfig, env: Any, device: th.device | None = None) -> PP
     )
 
 
-@contextlib.contextmanager
-def _sigint_blocked() -> Any:
-    """SIGINT blocked in this thread while env workers start, so that they inherit the mask
-    (fork, forkserver and spawn alike) and never see a Ctrl-C.
-
-    A terminal's Ctrl-C reaches the whole process group; workers that took it would each die or
-    print a traceback, and the trainer's close would then wait on dead pipes. Blocked rather than
-    ignored: a Ctrl-C in the meantime stays pending and interrupts the trainer once unblocked.
-    multiprocessing's resource tracker is started first because starting it unblocks SIGINT in
-    the calling thread, which would hand an unmasked forkserver (and its workers) the signal.
-    """
-    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    resource_tracker.ensure_running()
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
-
-
 def make_training_env(cfg: RunConfig) -> VecNormalize:
     """Parallel envs + reward normalisation exactly as the release (norm_obs False)."""
-    with _sigint_blocked():
+    with sigint_blocked():
         venv = make_vec_env(cfg.task, cfg, cfg.seed, "train", cfg.train.n_envs)
     return VecNormalize(venv, norm_obs=False, norm_reward=cfg.train.normalize_reward, gamma=cfg.train.gamma)
 
@@ -208,7 +189,7 @@ def _truncate_log(path: Path, max_step: int) -> None:
     atomic_write_text(path, "\n".join(lines) + "\n")
 
 
-# --- the run ----------------------------------------------------------------------------------------
+# --- resumption -------------------------------------------------------------------------------------
 
 def resume_step(run_dir: str | os.PathLike[str], cfg: RunConfig) -> int:
     """The step a rerun of ``cfg`` in ``run_dir`` resumes from: its newest valid checkpoint's, or 0."""
@@ -218,59 +199,9 @@ def resume_step(run_dir: str | os.PathLike[str], cfg: RunConfig) -> int:
     return int(found[1]["num_timesteps"]) if found else 0
 
 
-def _close_env(env: VecNormalize, interrupted: bool) -> None:
-    """Close the envs; after a Ctrl-C, end the workers instead of asking them to close: a step
-    may be half received, and SubprocVecEnv.close would wait for replies that never come."""
-    base = env
-    while isinstance(base, VecEnvWrapper):
-        base = base.venv
-    if not (interrupted and isinstance(base, SubprocVecEnv)):
-        env.close()
-        return
-    for process in base.processes:
-        process.terminate()
-    for process in base.processes:
-        process.join(timeout=10)
-    for remote in base.remotes:
-        remote.close()
-    base.closed = True
-
-
 def _mean(values: Any) -> float:
     values = list(values)
     return float(np.mean(values)) if values else math.nan
-
-
-def _say(line: str) -> None:
-    """A line on stderr that does not tear a progress bar (tqdm clears and redraws around it)."""
-    tqdm.write(line, file=sys.stderr)
-    sys.stderr.flush()
-
-
-class _StepProgress(BaseCallback):
-    """Moves the bar at every env step: with the paper's 32,768-step rollouts a bar updated per
-    rollout stands still for many minutes, which looks like a hang."""
-
-    def __init__(self, bar: tqdm) -> None:
-        super().__init__()
-        self.bar = bar
-
-    def _on_step(self) -> bool:
-        self.bar.update(self.num_timesteps - self.bar.n)
-        return True
-
-
-def _progress_line(cfg: RunConfig, steps: int, row: dict[str, Any], rate: float) -> str:
-    """One line per rollout on stderr, progress bar or not: under Snakemake (--no-progress) it is
-    all that train.log shows of a run that takes hours."""
-    total = cfg.train.total_steps
-    eta = datetime.timedelta(seconds=round((total - steps) / rate)) if rate > 0 else "?"
-
-    def fmt(value: float, spec: str) -> str:
-        return "n/a" if math.isnan(value) else format(value, spec)
-
-    return (f"{cfg.run_id} step {steps:,}/{total:,} ({100 * steps / total:.0f}%): {row['fps']:.1f} env steps/s, "
-            f"return {fmt(row['episode_return'], '.3g')}, success {fmt(row['success_rate'], '.2f')}, ETA {eta}")
 
 
 # --- the phases of one iteration: collect, update, log, checkpoint, report, stop --------------------
@@ -283,7 +214,7 @@ def _resume(cfg: RunConfig, run_dir: RunDir, model: PPOMAE, env: VecNormalize) -
     if found is not None:
         resumed_from, payload = found
         iteration = restore(model, env, payload)
-        _say(f"{cfg.run_id}: resuming from step {model.num_timesteps:,} ({resumed_from})")
+        say(f"{cfg.run_id}: resuming from step {model.num_timesteps:,} ({resumed_from})")
     # Env i resets with base + i; the base is derived rather than the bare seed so that run
     # seeds never share env streams (seed 0's env 1 == seed 1's env 0 with seed + rank), and
     # it moves with the step so that a resumed run does not replay its first episodes.
@@ -366,18 +297,11 @@ class _Checkpoints:
             self.last = steps
 
 
-def _report(cfg: RunConfig, bar: tqdm, row: dict[str, Any], first_step: int, start: float) -> None:
-    steps = row["env_steps"]
-    bar.update(steps - bar.n)
-    _say(_progress_line(cfg, steps, row, (steps - first_step) / max(time.time() - start, 1e-9)))
-    bar.set_postfix(ret=f"{row['episode_return']:.3g}", fps=f"{row['fps']:.1f}")
-
-
 def _learn(cfg: RunConfig, run_dir: RunDir, model: PPOMAE, env: VecNormalize, logger: Any, bar: tqdm,
            iteration: int, stop: Callable[[], bool] | None) -> None:
     """Iterate until ``total_steps``: sb3's ``learn()`` unrolled (see the module docstring)."""
     total = cfg.train.total_steps
-    _, callback = model._setup_learn(total - model.num_timesteps, _StepProgress(bar), reset_num_timesteps=False)
+    _, callback = model._setup_learn(total - model.num_timesteps, StepProgress(bar), reset_num_timesteps=False)
     callback.on_training_start(locals(), globals())
     checkpoints = _Checkpoints(cfg, run_dir, model, env, last=model.num_timesteps)
     first_step, start = model.num_timesteps, time.time()
@@ -395,7 +319,7 @@ def _learn(cfg: RunConfig, run_dir: RunDir, model: PPOMAE, env: VecNormalize, lo
             log_iteration(logger, row, model.num_timesteps)
             if checkpoints.due():
                 checkpoints.save(iteration)
-            _report(cfg, bar, row, first_step, start)
+            report(cfg, bar, row, first_step, start)
             if stop is not None and model.num_timesteps < total and stop():
                 checkpoints.save(iteration)  # nothing to do where this step was just saved
                 bar.close()
@@ -438,7 +362,7 @@ def train_run(cfg: RunConfig, run_dir: str | os.PathLike[str], progress: bool = 
     if cfg.train.torch_threads:
         th.set_num_threads(cfg.train.torch_threads)
     device_info = describe_device(device, cfg.train.device, precision(cfg))
-    _say(startup_line(f"{cfg.run_id}: training", device_info, "train.device"))
+    say(startup_line(f"{cfg.run_id}: training", device_info, "train.device"))
 
     env = make_training_env(cfg)
     logger = bar = model = None
@@ -463,4 +387,4 @@ def train_run(cfg: RunConfig, run_dir: str | os.PathLike[str], progress: bool = 
     finally:
         if logger is not None:
             logger.close()
-        _close_env(env, interrupted)
+        close_envs(env, interrupted)
