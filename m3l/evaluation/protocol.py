@@ -20,7 +20,8 @@ import numpy as np
 
 from m3l.envs.factory import make_env
 from m3l.evaluation.episode import Episode, play_episode
-from m3l.runs.checkpoint import STEP_RE, CheckpointError, list_checkpoints, load_policy
+from m3l.runs.checkpoint import CheckpointError, list_checkpoints, load_policy
+from m3l.runs.rundir import RunDir
 from m3l.runs.device import describe_device, resolve_device, startup_line
 from m3l.spec.schema import CONDITIONS, EvalConfig, RunConfig
 
@@ -33,24 +34,19 @@ class EvalError(RuntimeError):
 
 def select_checkpoints(run_id: str, run_dir: str | Path, n: int, require_done: bool = True) -> list[Path]:
     """The last ``n`` checkpoints of a run (fewer if it has fewer), oldest first."""
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
+    run_dir = RunDir(run_dir)
+    if not run_dir.path.is_dir():
         raise EvalError(f"run {run_id}: no run directory {run_dir} (train it first: "
                         f"python -m m3l.run SPEC --run {run_id})")
     found = list_checkpoints(run_dir)
     if not found:
-        raise EvalError(f"run {run_id}: no checkpoints in {run_dir / 'checkpoints'} (train it first: "
+        raise EvalError(f"run {run_id}: no checkpoints in {run_dir.checkpoints} (train it first: "
                         f"python -m m3l.run SPEC --run {run_id})")
-    if require_done and not (run_dir / "done.json").exists():
-        raise EvalError(f"run {run_id}: training has not finished ({run_dir / 'done.json'} is missing; "
+    if require_done and not run_dir.is_done:
+        raise EvalError(f"run {run_id}: training has not finished ({run_dir.done} is missing; "
                         f"newest checkpoint {found[-1].name}); resume it with python -m m3l.run SPEC "
                         f"--run {run_id}, or set eval.require_done: false")
     return found[-n:]
-
-
-def checkpoint_step(path: Path) -> int:
-    """The env step in a checkpoint's file name (list_checkpoints returns only names that match)."""
-    return int(STEP_RE.match(path.name).group(1))
 
 
 def episode_seed(base: int, run_seed: int, condition: str, episode: int) -> int:
@@ -115,7 +111,7 @@ class Protocol:
         cfg, eval_cfg = self.cfg, self.eval_cfg
         for path in self.checkpoints:
             policy = checked_policy(cfg, path, self.device["device"])
-            step = checkpoint_step(path)
+            step = RunDir.step_of(path)
             for condition, env in self.envs.items():
                 for index in range(episodes):
                     seed = episode_seed(eval_cfg.seed, cfg.seed, condition, index)
