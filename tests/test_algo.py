@@ -17,6 +17,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from m3l.algo import PPOMAE, CompactDictRolloutBuffer
 from m3l.envs import frame_stack
 from m3l.methods import get_method
+from m3l.models.network import NetworkConfig
 from m3l.models.policy import M3LPolicy
 
 
@@ -101,9 +102,9 @@ def learner(tiny_model, method="m3l", n_steps=16, batch=16, env_kwargs=None, **k
     env = DummyVecEnv([lambda: frame_stack(FakeVisuoTactileEnv(m.state_type, **env_kwargs), 2)] * 2)
     algo = PPOMAE(
         M3LPolicy, env, n_steps=n_steps, batch_size=batch, n_epochs=1, seed=0, device="cpu",
-        policy_kwargs={"model": tiny_model, "policy_streams": m.policy_streams, "attention": m.attention},
+        policy_kwargs={"network": NetworkConfig(tiny_model, policy_streams=m.policy_streams, attention=m.attention)},
         rollout_buffer_class=CompactDictRolloutBuffer, rollout_buffer_kwargs={"seed": 0},
-        reconstruction=m.reconstruction, attention=m.attention, **kw,
+        reconstruction=m.reconstruction, **kw,
     )
     algo.set_logger(configure(None, []))
     return algo

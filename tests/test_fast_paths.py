@@ -16,6 +16,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from m3l.algo import PPOMAE, CompactDictRolloutBuffer
 from m3l.envs import frame_stack
+from m3l.models.network import NetworkConfig
 from m3l.models.policy import M3LPolicy
 
 # Small but not degenerate: bf16's 8-bit mantissa is judged on dot products of realistic length.
@@ -42,7 +43,7 @@ def make_learner(amp_dtype: torch.dtype | None, n_steps: int = 32, batch: int = 
     env.seed(0)
     algo = PPOMAE(
         M3LPolicy, env, n_steps=n_steps, batch_size=batch, n_epochs=1, seed=0, device="cpu",
-        policy_kwargs={"model": SMALL_MODEL}, rollout_buffer_class=CompactDictRolloutBuffer,
+        policy_kwargs={"network": NetworkConfig(SMALL_MODEL)}, rollout_buffer_class=CompactDictRolloutBuffer,
         rollout_buffer_kwargs={"seed": 0}, amp_dtype=amp_dtype, **kw,
     )
     algo.set_logger(configure(None, []))
@@ -120,7 +121,7 @@ def test_inference_mode_rollout_is_sb3s_rollout(amp_dtype):
 def test_rollout_forward_is_bf16_where_enabled():
     algo = make_learner(torch.bfloat16, n_steps=4)
     seen = []
-    layer = algo.policy.features_extractor.heads[0].blocks[0].mlp[0]  # a Linear of the policy layer
+    layer = algo.policy.features_extractor.policy_transformers[0].blocks[0].mlp[0]  # a Linear of the policy layer
     hook = layer.register_forward_hook(lambda m, i, o: seen.append(o.dtype))
     collect(algo)
     hook.remove()

@@ -140,7 +140,7 @@ MAE_EPISODE_STEPS = 60
 MAE_MODEL = {"dim": 32, "depth": 1, "heads": 2, "mlp_dim": 64}
 MAE_DECODER = {"decoder_dim": 64, "decoder_depth": 1, "decoder_heads": 2, "decoder_mlp_dim": 128}
 MAE_STEPS, MAE_BATCH, MAE_LR = 600, 32, 2e-3
-MAE_MASK_RATIO, MAE_LOSS_ON = 0.95, "all"
+MAE_MASK_RATIO, MAE_REC_LOSS = 0.95, "all"
 MIN_ERROR_FALL = 20.0  # untrained error / trained error, both modalities
 MAX_PIXEL_RATIO = 1.3  # trained pixel error / per-patch-mean error
 
@@ -193,7 +193,7 @@ def masked_patch_errors(mae: MAE, inputs: dict[str, torch.Tensor], mean_patches:
 def test_mae_learns_to_reconstruct_held_out_masked_patches():
     torch.manual_seed(0)
     encoder = MultimodalEncoder(num_tactile=2, frame_stack=1, **MAE_MODEL)
-    mae = MAE(encoder, **MAE_DECODER, mask_ratio=MAE_MASK_RATIO, beta_tactile=10.0, loss_on=MAE_LOSS_ON)
+    mae = MAE(encoder, **MAE_DECODER, mask_ratio=MAE_MASK_RATIO, beta_tactile=10.0, rec_loss=MAE_REC_LOSS)
     train_inputs = encoder.split_obs(insertion_observations(MAE_OBS, seed=0))
     held_out = encoder.split_obs(insertion_observations(MAE_HELD_OUT, seed=100_000))
     mean_patches = {

@@ -11,19 +11,20 @@ from fakes import FakeVisuoTactileEnv
 
 from m3l.envs import frame_stack
 from m3l.methods import METHODS, get_method
-from m3l.models.encoder import MultimodalEncoder, patchify, sincos_2d
+from m3l.models.encoder import MultimodalEncoder, attention_groups, patchify, sincos_2d, unpatchify
 from m3l.models.mae import MAE, mask_counts
+from m3l.models.network import NetworkConfig
 from m3l.models.policy import M3LPolicy
 
 TASK_SENSORS = {"insertion": 2, "door": 2, "hand": 1}
 
 
-def make_policy(tiny_model, method="m3l", num_tactile=2, loss_on="all", heads="shared", k=2):
+def make_policy(tiny_model, method="m3l", num_tactile=2, rec_loss="all", heads="shared", k=2):
     m = get_method(method)
     env = frame_stack(FakeVisuoTactileEnv(m.state_type, num_tactile=num_tactile), k)
     model = dict(tiny_model, actor_critic_layers=heads)
-    policy = M3LPolicy(env.observation_space, env.action_space, lambda _: 1e-4, model=model,
-                       policy_streams=m.policy_streams, attention=m.attention, loss_on=loss_on)
+    network = NetworkConfig(model, policy_streams=m.policy_streams, attention=m.attention, rec_loss=rec_loss)
+    policy = M3LPolicy(env.observation_space, env.action_space, lambda _: 1e-4, network=network)
     return policy, env
 
 
@@ -109,6 +110,37 @@ def test_patchify_layout_row_col_channel():
     assert p[0, 1].tolist() == [2, 18, 3, 19, 6, 22, 7, 23]
 
 
+@pytest.mark.parametrize("size,patch,channels", [(64, 8, 6), (32, 4, 3)])
+def test_unpatchify_inverts_patchify(size, patch, channels):
+    x = torch.randn(2, channels, size, size, generator=torch.Generator().manual_seed(0))
+    for layout in (torch.contiguous_format, torch.channels_last):  # split_obs hands channels-last
+        patches = patchify(x.contiguous(memory_format=layout), patch)
+        assert patches.shape == (2, (size // patch) ** 2, patch * patch * channels)
+        assert torch.equal(unpatchify(patches, patch, channels, size), x)
+
+
+def test_attention_groups_keep_vision_and_touch_apart_only_per_modality():
+    streams = ["image", "tactile0", "tactile1"]
+    assert attention_groups(streams, "joint") == [streams]
+    assert attention_groups(streams, "per_modality") == [["image"], ["tactile0", "tactile1"]]
+    assert attention_groups(["image"], "per_modality") == [["image"]]
+    with pytest.raises(ValueError, match="attention"):
+        attention_groups(streams, "cross")
+
+
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_policy_and_mae_take_their_groups_from_the_method(tiny_model, method):
+    m = get_method(method)
+    policy, _ = make_policy(tiny_model, method)
+    mae, extractor = policy.mae, policy.features_extractor
+    assert mae.groups == attention_groups(mae.encoder.streams, m.attention)
+    assert extractor.groups == attention_groups(extractor.streams, m.attention)
+    # the policy's transformer layers keep the state-dict name that checkpoints store
+    keys = policy.state_dict().keys()
+    assert any(k.startswith("features_extractor.heads.0.blocks.0.") for k in keys)
+    assert not any("policy_transformers" in k for k in keys)
+
+
 def test_channel_stacking_frame_major():
     enc = MultimodalEncoder(num_tactile=2, frame_stack=2, dim=16, depth=1, heads=2, mlp_dim=16)
     image = torch.zeros(1, 2, 64, 64, 3, dtype=torch.uint8)
@@ -149,8 +181,8 @@ def test_loss_scores_all_or_only_masked_patches():
     masked = torch.stack([torch.arange(60), torch.arange(4, 64)])
     pred[0, 60:] = 1.0  # error only on sample 0's visible patches
     pred[1, :4] = 1.0  # and sample 1's
-    mae_all = MAE(enc, 16, 1, 2, 16, loss_on="all")
-    mae_masked = MAE(enc, 16, 1, 2, 16, loss_on="masked")
+    mae_all = MAE(enc, 16, 1, 2, 16, rec_loss="all")
+    mae_masked = MAE(enc, 16, 1, 2, 16, rec_loss="masked")
     assert mae_masked._mse(pred, target, masked).item() == 0.0
     assert mae_all._mse(pred, target, masked).item() == pytest.approx(8 / 128)
     pred[0, 0] = 2.0  # now one masked patch of sample 0 is wrong
@@ -175,7 +207,7 @@ def grad_groups(policy, loss):
         "image_cnn": mae.encoder.image_cnn, "tactile_cnn": mae.encoder.tactile_cnn,
         "encoder_vit": mae.encoder.transformer, "mask_token": mae.mask_token, "decoder": mae.decoder,
         "dec_modality": mae.dec_modality, "to_pixels": mae.to_pixels, "to_taxels": mae.to_taxels,
-        "policy_layer": fe.heads, "mlps": policy.mlp_extractor, "action_net": policy.action_net,
+        "policy_layer": fe.policy_transformers, "mlps": policy.mlp_extractor, "action_net": policy.action_net,
         "value_net": policy.value_net, "log_std": policy.log_std,
     }
     out = set()
@@ -224,12 +256,12 @@ def test_gradient_flow_per_method(tiny_model, method):
 
 def test_separate_actor_critic_layers(tiny_model):
     policy, env = make_policy(tiny_model, heads="separate")
-    assert len(policy.features_extractor.heads) == 2
+    assert len(policy.features_extractor.policy_transformers) == 2
     obs = batch(env)
     values = policy.predict_values(obs)
     policy.zero_grad()
     values.sum().backward()
-    actor, critic = policy.features_extractor.heads
+    actor, critic = policy.features_extractor.policy_transformers
     assert all(p.grad is None or p.grad.abs().sum() == 0 for p in actor.parameters())
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in critic.parameters())
 

@@ -58,7 +58,6 @@ class PPOMAE(PPO):
         update: str = "joint",
         rep_steps: int = 16,
         micro_batch: int | None = None,
-        attention: str = "joint",
         mae_seed: int = 0,
         amp_dtype: th.dtype | None = None,
         compile: bool = False,
@@ -66,16 +65,13 @@ class PPOMAE(PPO):
     ):
         self.reconstruction, self.update, self.rep_steps = reconstruction, update, rep_steps
         self.micro_batch, self.amp_dtype, self.compile = micro_batch, amp_dtype, compile
-        self.attention, self.mae_seed = attention, mae_seed
+        self.mae_seed = mae_seed
         self.train_stats: dict[str, float] = {}
         self.share_cnn = True  # False re-runs the CNNs for the MAE loss, as the release did (benchmarks)
         super().__init__(policy, env, **kwargs)
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        encoder = self.policy.mae.encoder
-        tactile = [s for s in encoder.streams if s != "image"]
-        self.mae_groups = [["image"], tactile] if self.attention == "per_modality" and tactile else None
         self.mae_optimizer = None
         if self.reconstruction and self.update == "separate":
             # The release's plain Adam (eps 1e-8) over the MAE only; it never clips.
@@ -92,7 +88,7 @@ class PPOMAE(PPO):
         """
         self.compile = True
         extractor = self.policy.features_extractor
-        for module in (extractor.mae.encoder.transformer, extractor.mae.decoder, *extractor.heads):
+        for module in (extractor.mae.encoder.transformer, extractor.mae.decoder, *extractor.policy_transformers):
             module.compile()
 
     def _autocast(self) -> contextlib.AbstractContextManager:
@@ -110,7 +106,7 @@ class PPOMAE(PPO):
     def _rep_loss(self, obs: dict[str, th.Tensor], tokens: dict | None = None, inputs: dict | None = None):
         mae = self.policy.mae
         inputs = mae.encoder.split_obs(obs) if inputs is None else inputs
-        return mae(inputs, tokens, self.mae_groups, self.mae_generator)
+        return mae(inputs, tokens, generator=self.mae_generator)
 
     def _ppo_terms(self, values, log_prob, entropy, data, advantages, clip_range, clip_range_vf):
         ratio = th.exp(log_prob - data.old_log_prob)

@@ -25,22 +25,15 @@ import numpy as np
 import torch
 from matplotlib.figure import Figure
 
-from m3l.models.encoder import IMAGE_PATCH, TACTILE_PATCH, TOKENS_PER_STREAM
-
-
-def unpatchify(x: torch.Tensor, patch: int, channels: int, size: int) -> torch.Tensor:
-    """Inverse of :func:`m3l.models.encoder.patchify`: (B, P, p*p*C) -> (B, C, H, W)."""
-    b, g = x.shape[0], size // patch
-    return x.reshape(b, g, g, patch, patch, channels).permute(0, 5, 1, 3, 2, 4).reshape(b, channels, size, size)
+from m3l.models.encoder import IMAGE_PATCH, TACTILE_PATCH, TOKENS_PER_STREAM, unpatchify
 
 
 @torch.no_grad()
-def reconstruct(mae: Any, inputs: dict[str, torch.Tensor], groups: list[list[str]] | None = None,
-                seed: int = 0) -> dict[str, dict[str, torch.Tensor]]:
+def reconstruct(mae: Any, inputs: dict[str, torch.Tensor], seed: int = 0) -> dict[str, dict[str, torch.Tensor]]:
     """Per stream: ``target`` and ``reconstruction`` (B, C, H, W) and ``masked`` (B, 64) bool,
-    from the same masking and decoder as the training loss (``MAE.predict``)."""
+    from the same masking, attention groups and decoder as the training loss (``MAE.predict``)."""
     generator = torch.Generator().manual_seed(seed)
-    preds, masked = mae.predict(inputs, groups=groups, generator=generator)
+    preds, masked = mae.predict(inputs, generator=generator)
     out: dict[str, dict[str, torch.Tensor]] = {}
     for name, pred in preds.items():
         target = inputs[name]
@@ -144,11 +137,8 @@ def mae_reconstruction(checkpoint: str | Path, out: str | Path, samples: int = 4
     policy, cfg = load_policy(checkpoint)
     frames = collect_observations(policy, cfg, samples, seed=seed)
     batch = {k: torch.as_tensor(np.stack([f[k] for f in frames])) for k in frames[0]}
-    extractor = policy.features_extractor
-    inputs = extractor.encoder.split_obs(batch)
-    groups = [["image"], [s for s in extractor.encoder.streams if s != "image"]] \
-        if getattr(extractor, "groups", None) and len(extractor.groups) > 1 else None
-    recon = reconstruct(policy.mae, inputs, groups, seed)
+    inputs = policy.mae.encoder.split_obs(batch)
+    recon = reconstruct(policy.mae, inputs, seed)
     fig = mae_figure(recon, cfg.train.frame_stack)
     fig.text(0.5, -0.01, f"{cfg.run_id}, checkpoint {Path(checkpoint).name}", ha="center", fontsize=7)
     return save_pdf(fig, out)

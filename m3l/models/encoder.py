@@ -38,7 +38,7 @@ class Attention(nn.Module):
         super().__init__()
         if dim % heads:
             raise ValueError(f"dim {dim} is not divisible by heads {heads}")
-        self.heads = heads
+        self.num_heads = heads
         self.qkv = nn.Linear(dim, 3 * dim, bias=False)
         self.proj = nn.Linear(dim, dim)
 
@@ -46,7 +46,7 @@ class Attention(nn.Module):
         b, n, d = x.shape
         # unbind, then transpose each: the backward stacks the three gradients straight into the
         # (b, n, 3d) layout of qkv's output; permuting first made it stack, then copy once more.
-        qkv = self.qkv(x).view(b, n, 3, self.heads, d // self.heads)
+        qkv = self.qkv(x).view(b, n, 3, self.num_heads, d // self.num_heads)
         q, k, v = (t.transpose(1, 2) for t in qkv.unbind(2))
         out = F.scaled_dot_product_attention(q, k, v)  # = softmax(q k^T / sqrt(d_head)) v, fused
         return self.proj(out.transpose(1, 2).reshape(b, n, d))
@@ -103,6 +103,27 @@ def patchify(x: torch.Tensor, patch: int) -> torch.Tensor:
     # copy below then reads runs of C contiguous values instead of gathering every channel.
     x = x.permute(0, 2, 3, 1).reshape(b, h // patch, patch, w // patch, patch, c)
     return x.permute(0, 1, 3, 2, 4, 5).reshape(b, (h // patch) * (w // patch), patch * patch * c)
+
+
+def unpatchify(x: torch.Tensor, patch: int, channels: int, size: int) -> torch.Tensor:
+    """Inverse of :func:`patchify` for square inputs: (B, P, p*p*C) -> (B, C, H, W)."""
+    b, g = x.shape[0], size // patch
+    return x.reshape(b, g, g, patch, patch, channels).permute(0, 5, 1, 3, 2, 4).reshape(b, channels, size, size)
+
+
+def attention_groups(streams: list[str], attention: str) -> list[list[str]]:
+    """The streams that go through one transformer call together, in token order.
+
+    ``"joint"``: all of ``streams`` in one call (M3L); ``"per_modality"``: the image, then the
+    tactile streams, so that vision and touch never attend to each other (``sequential``; see
+    m3l/methods.py). A modality absent from ``streams`` gets no group.
+    """
+    if attention == "joint":
+        return [list(streams)]
+    if attention != "per_modality":
+        raise ValueError(f"unknown attention {attention!r}; choose 'joint' or 'per_modality'")
+    tactile = [s for s in streams if s != "image"]
+    return [g for g in (["image"] if "image" in streams else [], tactile) if g]
 
 
 class MultimodalEncoder(nn.Module):
@@ -184,5 +205,5 @@ def count_params(module: nn.Module) -> int:
 
 __all__ = [
     "GRID", "IMAGE_PATCH", "TACTILE_PATCH", "TOKENS_PER_STREAM", "MultimodalEncoder", "Transformer",
-    "count_params", "early_cnn", "patchify", "sincos_2d",
+    "attention_groups", "count_params", "early_cnn", "patchify", "sincos_2d", "unpatchify",
 ]

@@ -8,7 +8,6 @@ The mask is drawn on the CNN features, per sample and per stream, with fixed cou
 from __future__ import annotations
 
 import math
-from typing import Literal
 
 import torch
 import torch.nn.functional as F
@@ -21,11 +20,11 @@ from m3l.models.encoder import (
     TOKENS_PER_STREAM,
     MultimodalEncoder,
     Transformer,
+    attention_groups,
     patchify,
     sincos_2d,
 )
-
-LossOn = Literal["all", "masked"]
+from m3l.models.network import RecLoss
 
 
 def mask_counts(num_streams: int, ratio: float) -> dict[str, int]:
@@ -47,8 +46,10 @@ def mask_counts(num_streams: int, ratio: float) -> dict[str, int]:
 class MAE(nn.Module):
     """Encoder (shared with the policy) + decoder + pixel/taxel heads.
 
-    ``loss_on="all"`` scores every patch as the release's early-conv path does; ``"masked"`` scores
-    only masked patches as in the MAE paper (docs/fidelity.md#reconstruction-loss).
+    ``rec_loss="all"`` scores every patch as the release's early-conv path does; ``"masked"`` scores
+    only masked patches as in the MAE paper (docs/fidelity.md#reconstruction-loss). ``attention``
+    sets :attr:`groups`, the streams encoded together (:func:`attention_groups`), which the
+    training loss and the reconstruction figure both use.
     """
 
     def __init__(
@@ -60,11 +61,13 @@ class MAE(nn.Module):
         decoder_mlp_dim: int = 1024,
         mask_ratio: float = 0.95,
         beta_tactile: float = 10.0,
-        loss_on: LossOn = "all",
+        rec_loss: RecLoss = "all",
+        attention: str = "joint",
     ):
         super().__init__()
         self.encoder = encoder
-        self.mask_ratio, self.beta_tactile, self.loss_on = mask_ratio, beta_tactile, loss_on
+        self.mask_ratio, self.beta_tactile, self.rec_loss = mask_ratio, beta_tactile, rec_loss
+        self.groups = attention_groups(encoder.streams, attention)
         self.counts = mask_counts(len(encoder.streams), mask_ratio)
         d, k = decoder_dim, encoder.frame_stack
         self.enc_to_dec = nn.Identity() if d == encoder.dim else nn.Linear(encoder.dim, d)
@@ -92,14 +95,14 @@ class MAE(nn.Module):
         """Patch predictions and masked token indices per stream, under fresh random masks.
 
         ``tokens`` may be passed in when the caller already ran the CNNs on the same batch (the
-        PPO loss of M3L uses the very same features); ``groups`` lists the streams that attend to
-        each other (one group = M3L; image and touch apart = sequential).
+        PPO loss of M3L uses the very same features); ``groups`` overrides :attr:`groups`, the
+        streams that attend to each other (one group = M3L; image and touch apart = sequential).
         """
         enc = self.encoder
         streams = [s for s in enc.streams if s in inputs]
         if tokens is None:
             tokens = enc.tokenize(inputs, streams)
-        groups = [streams] if groups is None else [[s for s in g if s in streams] for g in groups]
+        groups = [[s for s in g if s in streams] for g in (self.groups if groups is None else groups)]
         b = next(iter(tokens.values())).shape[0]
         device = next(iter(tokens.values())).device
 
@@ -150,7 +153,7 @@ class MAE(nn.Module):
         return loss, stats
 
     def _mse(self, pred: torch.Tensor, target: torch.Tensor, masked: torch.Tensor) -> torch.Tensor:
-        if self.loss_on == "masked":
+        if self.rec_loss == "masked":
             idx = masked[..., None].expand(-1, -1, pred.shape[-1])
             pred, target = pred.gather(1, idx), target.gather(1, idx)
         return F.mse_loss(pred, target)

@@ -16,8 +16,9 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from m3l.models.encoder import MultimodalEncoder, Transformer
+from m3l.models.encoder import MultimodalEncoder, Transformer, attention_groups
 from m3l.models.mae import MAE
+from m3l.models.network import NetworkConfig
 
 
 def _num_tactile(space: spaces.Dict) -> int:
@@ -37,41 +38,34 @@ def amp_context(
 class M3LExtractor(BaseFeaturesExtractor):
     """Builds the MAE and the policy's transformer layer(s); outputs pooled features.
 
-    ``heads="shared"``: one transformer layer for actor and critic (release), features (B, dim).
-    ``heads="separate"``: one layer each (paper); features (B, 2*dim) = [actor | critic], which a
-    :class:`SplitMlpExtractor` cuts apart, so sb3 still sees a single shared extractor and the MAE
-    is built once.
+    ``actor_critic_layers="shared"``: one transformer layer for actor and critic (release),
+    features (B, dim). ``"separate"``: one layer each (paper); features (B, 2*dim) =
+    [actor | critic], which a :class:`SplitMlpExtractor` cuts apart, so sb3 still sees a single
+    shared extractor and the MAE is built once.
     """
 
-    def __init__(
-        self,
-        observation_space: spaces.Dict,
-        model: dict[str, Any],
-        policy_streams: str = "all",
-        attention: str = "joint",
-        mask_ratio: float = 0.95,
-        beta_tactile: float = 10.0,
-        loss_on: str = "all",
-    ):
-        separate = model.get("actor_critic_layers", "shared") == "separate"
-        dim = model["dim"]
-        super().__init__(observation_space, features_dim=dim * (2 if separate else 1))
+    def __init__(self, observation_space: spaces.Dict, network: NetworkConfig):
+        model, dim = network.model, network.model["dim"]
+        super().__init__(observation_space, features_dim=dim * (2 if network.separate_actor_critic else 1))
         frame_stack = observation_space["image"].shape[0]
         encoder = MultimodalEncoder(
             _num_tactile(observation_space), frame_stack, dim, model["depth"], model["heads"], model["mlp_dim"]
         )
         self.mae = MAE(
             encoder, model["decoder_dim"], model["decoder_depth"], model["decoder_heads"],
-            model["decoder_mlp_dim"], mask_ratio, beta_tactile, loss_on,
+            model["decoder_mlp_dim"], network.mask_ratio, network.beta_tactile, network.rec_loss,
+            network.attention,
         )
         layer = lambda: Transformer(dim, model["policy_layers"], model["heads"], model["mlp_dim"])
-        self.heads = nn.ModuleList([layer(), layer()] if separate else [layer()])
-        streams = encoder.streams if policy_streams == "all" else ["image"]
-        self.streams = streams
-        if attention == "per_modality":
-            self.groups = [g for g in (["image"], [s for s in streams if s != "image"]) if g and g[0] in streams]
-        else:
-            self.groups = [streams]
+        # Registered as "heads": the name these weights carry in every checkpoint's state dict.
+        self.add_module("heads", nn.ModuleList([layer(), layer()] if network.separate_actor_critic else [layer()]))
+        self.streams = encoder.streams if network.policy_streams == "all" else ["image"]
+        self.groups = attention_groups(self.streams, network.attention)
+
+    @property
+    def policy_transformers(self) -> nn.ModuleList:
+        """The actor-critic transformer layer(s) after the encoder: [shared] or [actor, critic]."""
+        return self._modules["heads"]
 
     @property
     def encoder(self) -> MultimodalEncoder:
@@ -83,7 +77,7 @@ class M3LExtractor(BaseFeaturesExtractor):
 
     def features_from_tokens(self, tokens: dict[str, torch.Tensor]) -> torch.Tensor:
         z = self.encode(tokens)
-        return torch.cat([head(z).mean(dim=1) for head in self.heads], dim=1)
+        return torch.cat([layer(z).mean(dim=1) for layer in self.policy_transformers], dim=1)
 
     # Set through M3LPolicy.amp_dtype. Autocast lives here, in the one call that every sb3 path
     # (forward, predict_values, get_distribution, evaluate_actions) makes, and ends here too.
@@ -98,7 +92,7 @@ class M3LExtractor(BaseFeaturesExtractor):
 
 class SplitMlpExtractor(nn.Module):
     """sb3's MlpExtractor contract (forward / forward_actor / forward_critic, latent dims), with
-    the actor and critic reading their own slice of the features when the heads are separate."""
+    the actor and critic reading their own slice of the features when their layers are separate."""
 
     def __init__(self, dim: int, split: bool, pi: list[int], vf: list[int], activation: type[nn.Module]):
         super().__init__()
@@ -138,15 +132,11 @@ class M3LPolicy(ActorCriticPolicy):
         observation_space: spaces.Dict,
         action_space: spaces.Box,
         lr_schedule: Any,
-        model: dict[str, Any],
-        policy_streams: str = "all",
-        attention: str = "joint",
-        mask_ratio: float = 0.95,
-        beta_tactile: float = 10.0,
-        loss_on: str = "all",
+        network: NetworkConfig,
         **kwargs: Any,
     ):
-        self._model_cfg = dict(model)
+        self.network = network
+        model = network.model
         kwargs.setdefault("net_arch", {"pi": list(model["net_arch"]), "vf": list(model["net_arch"])})
         kwargs.setdefault("activation_fn", nn.Tanh)
         kwargs.setdefault("log_std_init", model.get("log_std_init", 0.0))
@@ -156,26 +146,21 @@ class M3LPolicy(ActorCriticPolicy):
             lr_schedule,
             ortho_init=False,
             features_extractor_class=M3LExtractor,
-            features_extractor_kwargs={
-                "model": model, "policy_streams": policy_streams, "attention": attention,
-                "mask_ratio": mask_ratio, "beta_tactile": beta_tactile, "loss_on": loss_on,
-            },
+            features_extractor_kwargs={"network": network},
             share_features_extractor=True,
             normalize_images=False,
             **kwargs,
         )
 
     def _build_mlp_extractor(self) -> None:
-        dim = self._model_cfg["dim"]
-        split = self.features_dim == 2 * dim
+        net = self.network
         self.mlp_extractor = SplitMlpExtractor(
-            dim, split, self.net_arch["pi"], self.net_arch["vf"], self.activation_fn
+            net.model["dim"], net.separate_actor_critic, self.net_arch["pi"], self.net_arch["vf"], self.activation_fn
         ).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(model=self._model_cfg)
-        data.update(self.features_extractor_kwargs)
+        data.update(network=self.network)
         for key in ("features_extractor_class", "features_extractor_kwargs", "ortho_init", "normalize_images"):
             data.pop(key, None)
         return data

@@ -41,6 +41,7 @@ from m3l.atomic import atomic_write_bytes
 from m3l.spec.schema import RunConfig, resolve_stored
 from m3l.spec.schema import config_hash as compute_hash
 from m3l.methods import get_method
+from m3l.models.network import NetworkConfig
 from m3l.models.policy import M3LPolicy
 
 FORMAT = "m3l-checkpoint-v2"
@@ -222,10 +223,10 @@ def latest_valid_checkpoint(run_dir: str | Path, config_hash: str | None = None)
 def policy_kwargs(cfg: RunConfig) -> dict[str, Any]:
     """Policy constructor kwargs from a run config: training and loading build the same net."""
     method = get_method(cfg.method)
-    return {
-        "model": cfg.model.model_dump(), "policy_streams": method.policy_streams, "attention": method.attention,
-        "mask_ratio": cfg.train.mask_ratio, "beta_tactile": cfg.train.beta_tactile, "loss_on": cfg.train.rec_loss,
-    }
+    return {"network": NetworkConfig(
+        model=cfg.model.model_dump(), policy_streams=method.policy_streams, attention=method.attention,
+        mask_ratio=cfg.train.mask_ratio, beta_tactile=cfg.train.beta_tactile, rec_loss=cfg.train.rec_loss,
+    )}
 
 
 def build_policy(cfg: RunConfig, observation_space: spaces.Dict, action_space: spaces.Space) -> M3LPolicy:

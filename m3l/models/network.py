@@ -1,0 +1,39 @@
+"""Everything the networks are built from, in one value: the model block and the switches that
+shape the representation.
+
+Training and loading both build the policy from one :class:`NetworkConfig`
+(``m3l.runs.checkpoint.policy_kwargs`` makes it from a run config), and it reaches the extractor
+and the MAE as a whole, so a new switch is added in one place and cannot be dropped on the way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+RecLoss = Literal["all", "masked"]
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """``model``: the run config's model block as a dict (widths, depths, heads, net_arch...).
+
+    ``policy_streams`` and ``attention`` come from the method (m3l/methods.py); ``mask_ratio``,
+    ``beta_tactile`` and ``rec_loss`` from the train block (docs/fidelity.md#masking,
+    docs/fidelity.md#reconstruction-loss). The defaults are M3L's and the release's.
+    """
+
+    model: dict[str, Any]
+    policy_streams: Literal["all", "image"] = "all"
+    attention: Literal["joint", "per_modality"] = "joint"
+    mask_ratio: float = 0.95
+    beta_tactile: float = 10.0
+    rec_loss: RecLoss = "all"
+
+    @property
+    def separate_actor_critic(self) -> bool:
+        """One transformer layer each for actor and critic (paper) instead of a shared one (release)."""
+        return self.model.get("actor_critic_layers", "shared") == "separate"
+
+
+__all__ = ["NetworkConfig", "RecLoss"]
