@@ -130,62 +130,27 @@ class PPOMAE(PPO):
         size = n if not size else size
         return [slice(i, min(i + size, n)) for i in range(0, n, size)]
 
+    @property
+    def joint_rep(self) -> bool:
+        """Whether the MAE loss rides on the PPO step (joint schedule) rather than its own steps."""
+        return self.reconstruction and self.update == "joint"
+
     def train(self) -> None:
+        """sb3's update, the one override: per minibatch, the separate schedule's MAE steps (if
+        any), then one clipped optimizer step on the PPO loss (plus the MAE loss when joint)."""
         self.policy.set_training_mode(True)
         optimizers = [self.policy.optimizer] + ([self.mae_optimizer] if self.mae_optimizer else [])
         self._update_learning_rate(optimizers)
         clip_range = self.clip_range(self._current_progress_remaining)
         clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)
-        policy = self.policy
-        encoder = policy.mae.encoder
-        joint_rep = self.reconstruction and self.update == "joint"
-        # Streams the CNNs must see: the MAE's (all of the env's) when it trains on this batch.
-        token_streams = encoder.streams if joint_rep else policy.features_extractor.streams
 
         sums: dict[str, list[float]] = {}
         continue_training = True
         for epoch in range(self.n_epochs):
             for data in self.rollout_buffer.get(self.batch_size):
-                n = len(data.advantages)
-                actions = data.actions
-                if isinstance(self.action_space, spaces.Discrete):
-                    actions = actions.long().flatten()
-                advantages = data.advantages
-                if self.normalize_advantage and n > 1:
-                    advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-
                 if self.mae_optimizer is not None:  # n representation steps, then PPO
-                    for part in self._chunks(n, max(self.batch_size // self.rep_steps, 1)):
-                        self.mae_optimizer.zero_grad()
-                        with self._autocast():
-                            rep, rep_stats = self._rep_loss({k: v[part] for k, v in data.observations.items()})
-                        rep.backward()
-                        self.mae_optimizer.step()
-                        self._accumulate(sums, dict(rep_loss=rep.detach(), **rep_stats), 1.0)
-
-                policy.optimizer.zero_grad()
-                batch_stats: dict[str, th.Tensor] = {}
-                for part in self._chunks(n, self.micro_batch):
-                    w = (part.stop - part.start) / n
-                    obs = {k: v[part] for k, v in data.observations.items()}
-                    sub = type(data)(obs, data.actions[part], data.old_values[part], data.old_log_prob[part],
-                                     advantages[part], data.returns[part])
-                    with self._autocast():  # the heavy part; heads and losses below in fp32
-                        inputs = encoder.split_obs(obs)
-                        tokens = encoder.tokenize(inputs, token_streams)
-                        features = policy.features_extractor.features_from_tokens(tokens)
-                        if joint_rep:
-                            shared = tokens if self.share_cnn else None
-                            rep, rep_stats = self._rep_loss(obs, shared, inputs)
-                    values, log_prob, entropy = policy.evaluate_features(features, actions[part])
-                    loss, stats = self._ppo_terms(values, log_prob, entropy, sub,
-                                                  advantages[part], clip_range, clip_range_vf)
-                    if joint_rep:
-                        loss = loss + rep.float()
-                        stats.update(rep_loss=rep.detach(), **rep_stats)
-                    (w * loss).backward()
-                    for key, value in stats.items():
-                        batch_stats[key] = batch_stats.get(key, 0.0) + w * value.float()
+                    self._separate_rep_steps(data, sums)
+                batch_stats = self._minibatch_gradients(data, clip_range, clip_range_vf)
                 self._accumulate(sums, batch_stats, 1.0)
 
                 if self.target_kl is not None and batch_stats["approx_kl"] > 1.5 * self.target_kl:
@@ -193,17 +158,78 @@ class PPOMAE(PPO):
                     if self.verbose >= 1:
                         print(f"Early stopping at step {epoch} due to reaching max kl")
                     break
-                th.nn.utils.clip_grad_norm_(policy.parameters(), self.max_grad_norm)
-                policy.optimizer.step()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
             self._n_updates += 1
             if not continue_training:
                 break
+        self._record_train_stats(sums, clip_range)
 
+    def _separate_rep_steps(self, data: Any, sums: dict[str, list[float]]) -> None:
+        """The separate schedule: ``rep_steps`` MAE steps on consecutive chunks of the minibatch,
+        with the MAE's own Adam, before the PPO step sees the batch."""
+        for part in self._chunks(len(data.advantages), max(self.batch_size // self.rep_steps, 1)):
+            self.mae_optimizer.zero_grad()
+            with self._autocast():
+                rep, rep_stats = self._rep_loss({k: v[part] for k, v in data.observations.items()})
+            rep.backward()
+            self.mae_optimizer.step()
+            self._accumulate(sums, dict(rep_loss=rep.detach(), **rep_stats), 1.0)
+
+    def _minibatch_gradients(self, data: Any, clip_range: float, clip_range_vf: float | None) -> dict[str, th.Tensor]:
+        """Fresh gradients of one minibatch's loss, accumulated over its micro-batches (each
+        weighted by its share); returns the minibatch's stats, weighted the same way."""
+        n = len(data.advantages)
+        actions = data.actions
+        if isinstance(self.action_space, spaces.Discrete):
+            actions = actions.long().flatten()
+        advantages = data.advantages
+        if self.normalize_advantage and n > 1:
+            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+        self.policy.optimizer.zero_grad()
+        batch_stats: dict[str, th.Tensor] = {}
+        for part in self._chunks(n, self.micro_batch):
+            w = (part.stop - part.start) / n
+            obs = {k: v[part] for k, v in data.observations.items()}
+            sub = type(data)(obs, data.actions[part], data.old_values[part], data.old_log_prob[part],
+                             advantages[part], data.returns[part])
+            loss, stats = self._chunk_loss(sub, actions[part], clip_range, clip_range_vf)
+            (w * loss).backward()
+            for key, value in stats.items():
+                batch_stats[key] = batch_stats.get(key, 0.0) + w * value.float()
+        return batch_stats
+
+    def _chunk_loss(self, sub: Any, actions: th.Tensor, clip_range: float,
+                    clip_range_vf: float | None) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+        """PPO loss of one micro-batch (``sub``, its advantages already normalised), plus the MAE
+        loss under the joint schedule, both from one CNN pass."""
+        policy, encoder = self.policy, self.policy.mae.encoder
+        joint_rep = self.joint_rep
+        # Streams the CNNs must see: the MAE's (all of the env's) when it trains on this batch.
+        token_streams = encoder.streams if joint_rep else policy.features_extractor.streams
+        with self._autocast():  # the heavy part; heads and losses below in fp32
+            inputs = encoder.split_obs(sub.observations)
+            tokens = encoder.tokenize(inputs, token_streams)
+            features = policy.features_extractor.features_from_tokens(tokens)
+            if joint_rep:
+                shared = tokens if self.share_cnn else None
+                rep, rep_stats = self._rep_loss(sub.observations, shared, inputs)
+        values, log_prob, entropy = policy.evaluate_features(features, actions)
+        loss, stats = self._ppo_terms(values, log_prob, entropy, sub, sub.advantages, clip_range, clip_range_vf)
+        if joint_rep:
+            loss = loss + rep.float()
+            stats.update(rep_loss=rep.detach(), **rep_stats)
+        return loss, stats
+
+    def _record_train_stats(self, sums: dict[str, list[float]], clip_range: float) -> None:
+        """Means over the update's minibatches, plus sb3's end-of-update figures, to the logger
+        and to ``train_stats``."""
         stats = {k: float(np.mean(v)) for k, v in sums.items()}
         stats["explained_variance"] = float(
             explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten())
         )
-        stats["std"] = th.exp(policy.log_std).mean().item()
+        stats["std"] = th.exp(self.policy.log_std).mean().item()
         stats["clip_range"] = float(clip_range)
         self.train_stats = stats
         for key, value in stats.items():
