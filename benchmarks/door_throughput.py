@@ -27,14 +27,15 @@ import os
 import time
 from collections.abc import Callable
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+# m3l.envs before robosuite (which imports mujoco): it sets MUJOCO_GL, which mujoco reads when
+# imported, and silences robosuite's import notices (docs/pitfalls.md#headless-rendering)
+from m3l.envs.door import DOOR_YAW, INITIAL_QPOS, TRAIN_DOOR_XY, DoorEnv
 
+# isort: split
 import numpy as np
 import robosuite
 from _common import machine_line
 from robosuite.controllers import load_composite_controller_config
-
-from m3l.envs.door import DOOR_YAW, INITIAL_QPOS, TRAIN_DOOR_XY, DoorEnv
 
 # the authors' release (robosuite 1.4.1 fork), vision+touch, measured for this project on another
 # 2-core VM (AVX-512, AMX CPU)

@@ -12,16 +12,13 @@ Door and hand have their own scripts beside this one; ``--task`` runs them from 
 from __future__ import annotations
 
 import argparse
-import os
 import runpy
 import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 import numpy as np
-from _common import machine_line
+from _common import machine_line  # imports m3l.envs, which sets MUJOCO_GL, before any mujoco import
 
 from m3l.runs.measure import env_stepper, run_timed
 

@@ -18,18 +18,18 @@ CPU has AVX-512 and AMX; the report names this machine's CPU.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from collections.abc import Callable
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+# m3l.envs before gymnasium_robotics (which imports mujoco): it sets MUJOCO_GL, which mujoco
+# reads when imported, and silences the import notices (docs/pitfalls.md#headless-rendering)
+from m3l.envs.hand import HandRotateEnv
 
+# isort: split
 import gymnasium as gym
 import gymnasium_robotics
 import numpy as np
 from _common import machine_line
-
-from m3l.envs.hand import HandRotateEnv
 
 RELEASE_STEPS_PER_S = 26.5  # the release, vision+touch, measured on another 2-core VM (AVX-512, AMX)
 STOCK_ID = "HandManipulateBlockRotateZDense-v1"

@@ -7,10 +7,7 @@ rollout saw, so a fresh install is checked end to end: physics, tactile pads, EG
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def main(argv: list[str] | None = None) -> None:

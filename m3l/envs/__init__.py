@@ -6,7 +6,9 @@
 import os
 
 # Headless machines (CI, cluster nodes) have no display: MuJoCo must render through EGL there.
-# MuJoCo reads this when it first creates a GL context, so it must be set before that.
+# The one place MUJOCO_GL is set: mujoco reads it once, when it is imported (and robosuite and
+# gymnasium-robotics import mujoco), so everything that renders imports m3l.envs before mujoco
+# (docs/pitfalls.md#headless-rendering). A user's value, or a display, is left to MuJoCo.
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     os.environ["MUJOCO_GL"] = "egl"
 

@@ -66,12 +66,8 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
 from collections import OrderedDict
 from typing import Any, ClassVar
-
-# Headless: EGL is the GL backend that works on our machines (osmesa fails).
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium as gym
 import mujoco

@@ -11,18 +11,18 @@ the normal channel of both tactile maps (right finger first, as in the observati
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-import mujoco
-import numpy as np
-from matplotlib.figure import Figure
-
+# m3l.envs before mujoco: it sets MUJOCO_GL, which mujoco reads when imported
+# (docs/pitfalls.md#headless-rendering)
 from m3l.envs.door import MAX_EPISODE_STEPS, VISUAL_GROUPS, DoorEnv
 from m3l.envs.door_oracle import DoorOracle
 from m3l.envs.rendering import CameraRenderer
+
+# isort: split
+import mujoco
+import numpy as np
+from matplotlib.figure import Figure
 
 SIZE = 900
 # From the robot's right, facing the door and the hand on its handle.

@@ -21,12 +21,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import traceback
 from collections.abc import Callable, Sequence
 from pathlib import Path
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 from matplotlib.figure import Figure

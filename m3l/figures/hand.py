@@ -11,17 +11,17 @@ Figures are built without pyplot, so nothing needs a display.
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+# m3l.envs before mujoco: it sets MUJOCO_GL, which mujoco reads when imported
+# (docs/pitfalls.md#headless-rendering)
+from m3l.envs.hand import GOAL_QUAT, TACTILE_LAYOUT, HandRotateEnv
 
+# isort: split
 import mujoco
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
-
-from m3l.envs.hand import GOAL_QUAT, TACTILE_LAYOUT, HandRotateEnv
 
 FINGER_LABELS = {"lf": "little", "rf": "ring", "mf": "middle", "ff": "fore", "th": "thumb"}
 REGION_COLOURS = {

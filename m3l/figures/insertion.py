@@ -7,12 +7,15 @@ initial and completed states (Fig. 3a).
 from __future__ import annotations
 
 import argparse
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+# m3l.envs before mujoco: it sets MUJOCO_GL, which mujoco reads when imported
+# (docs/pitfalls.md#headless-rendering)
+from m3l.envs.insertion import CONDITION_PEGS, InsertionEnv
+from m3l.envs.insertion_oracle import InsertionOracle
 
+# isort: split
 import matplotlib
 
 matplotlib.use("Agg")
@@ -21,8 +24,6 @@ import mujoco
 import numpy as np
 
 from m3l.atomic import atomic_write_bytes
-from m3l.envs.insertion import CONDITION_PEGS, InsertionEnv
-from m3l.envs.insertion_oracle import InsertionOracle
 
 FIGURES = ("observations", "objects", "generalization_examples", "envs_insertion")
 
