@@ -20,7 +20,7 @@ def _run(code: str, **env: str) -> str:
     base = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
     base["PYTHONPATH"] = os.pathsep.join([str(REPO), str(REPO / "benchmarks")])
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO,
-                         env={**base, **env}, timeout=300)
+                         env={**base, **env}, timeout=300, check=False)
     assert out.returncode == 0, out.stderr
     return out.stdout.strip()
 
