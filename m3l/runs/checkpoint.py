@@ -44,6 +44,7 @@ from m3l.atomic import atomic_write_bytes
 from m3l.spec.schema import RunConfig, resolve_stored
 from m3l.spec.schema import config_hash as compute_hash
 from m3l.methods import get_method
+from m3l.models.network import NetworkConfig
 from m3l.models.policy import M3LPolicy
 from m3l.runs.rundir import STEP_RE, RunDir
 
@@ -276,10 +277,10 @@ def restore(model: PPOMAE, env: VecNormalize, payload: dict[str, Any]) -> int:
 def policy_kwargs(cfg: RunConfig) -> dict[str, Any]:
     """Policy constructor kwargs from a run config: training and loading build the same net."""
     method = get_method(cfg.method)
-    return {
-        "model": cfg.model.model_dump(), "policy_streams": method.policy_streams, "attention": method.attention,
-        "mask_ratio": cfg.train.mask_ratio, "beta_tactile": cfg.train.beta_tactile, "loss_on": cfg.train.rec_loss,
-    }
+    return {"network": NetworkConfig(
+        model=cfg.model.model_dump(), policy_streams=method.policy_streams, attention=method.attention,
+        mask_ratio=cfg.train.mask_ratio, beta_tactile=cfg.train.beta_tactile, rec_loss=cfg.train.rec_loss,
+    )}
 
 
 def build_policy(cfg: RunConfig, observation_space: spaces.Dict, action_space: spaces.Space) -> M3LPolicy:
