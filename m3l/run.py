@@ -54,7 +54,8 @@ from m3l.evaluation.evaluate import (
     evaluate_spec,
     spec_eval_config,
 )
-from m3l.runs.launch import RunLockedError, add_launcher_arguments, launch, run_lock
+from m3l.runs.launch import add_launcher_arguments, launch
+from m3l.runs.lock import RunLockedError, run_lock
 from m3l.runs.rundir import RunDir
 from m3l.spec.load import RunConfig, Spec, SpecError, add_spec_arguments, load_spec, select
 from m3l.runs.train import (

@@ -21,14 +21,9 @@ from conftest import TINY_MODEL
 
 from m3l.runs import cost
 from m3l.runs import launch
-from m3l.runs.launch import (
-    RunLockedError,
-    SlurmConfig,
-    TrainJob,
-    parse_extra_flags,
-    run_lock,
-    submitit_parameters,
-)
+from m3l.runs.launch import TrainJob, parse_extra_flags, submitit_parameters
+from m3l.runs.lock import RunLockedError, run_lock
+from m3l.spec.schema import SlurmConfig
 from m3l.spec.load import parse_spec
 
 ENV = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent), "OMP_NUM_THREADS": "1"}
@@ -174,7 +169,7 @@ def test_train_job_is_idempotent_and_requeues_itself(tmp_path):
 
 HOLD = textwrap.dedent("""
     import sys, time
-    from m3l.runs.launch import run_lock
+    from m3l.runs.lock import run_lock
     with run_lock(sys.argv[1]):
         print("locked", flush=True)
         time.sleep(60)
@@ -197,7 +192,7 @@ def test_run_lock_keeps_a_second_trainer_out_and_dies_with_its_holder(tmp_path):
 
 STOP = textwrap.dedent("""
     import multiprocessing as mp, os, signal, sys, time
-    from m3l.runs.launch import StopRequest
+    from m3l.runs.preemption import StopRequest
 
     def submitit_handler(signum, frame):   # stands in for submitit's checkpoint_and_try_requeue
         print("submitit handler", flush=True)

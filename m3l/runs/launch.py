@@ -7,12 +7,12 @@ engines safe for hours-long RL runs:
 * **Deterministic run directories.** A job is bound to ``RunConfig.run_dir`` and the training
   function resumes from the newest valid checkpoint there, so a requeued, preempted or
   double-spawned job (docs/pitfalls.md#double-spawned-jobs) continues instead of restarting.
-* **One trainer per run directory.** :func:`run_lock` takes an exclusive ``flock`` on
+* **One trainer per run directory.** :func:`m3l.runs.lock.run_lock` takes an exclusive ``flock`` on
   ``<run_dir>/.train.lock``; a second process for the same run waits briefly and then fails
   instead of appending a second copy of every log row.
 * **Checkpoint on signal.** submitit sends ``USR2`` ``signal_delay_s`` seconds before the time
   limit (and on preemption). Its own handler would requeue at once, throwing away everything since
-  the last periodic checkpoint; :class:`TrainJob` defers the signal to the next point at which the
+  the last periodic checkpoint; :class:`TrainJob` (with :mod:`m3l.runs.preemption`) defers the signal to the next point at which the
   learning state is complete (between an update and the next rollout), saves a checkpoint there,
   and only then lets submitit call :meth:`TrainJob.checkpoint` and requeue. If that point does not
   come within the grace period (``signal_delay_s`` minus a margin), it requeues without one: the
@@ -26,20 +26,18 @@ Integration points for ``m3l.run``: :func:`add_launcher_arguments` and :func:`la
 from __future__ import annotations
 
 import argparse
-import contextlib
-import fcntl
 import math
 import os
 import shutil
-import signal
 import sys
-import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from m3l.runs import cost
+from m3l.runs.lock import run_lock, slurm_job_id
+from m3l.runs.preemption import StopRequest
 from m3l.runs.rundir import RunDir
 from m3l.spec.schema import LoggingConfig, RunConfig, SlurmConfig, Spec, cpus_for
 from m3l.runs.train import TrainingInterrupted, train_run
@@ -101,113 +99,6 @@ def _shell_quote(value: str) -> str:
     import shlex
 
     return shlex.quote(value)
-
-
-# --- one trainer per run directory ------------------------------------------------------------------
-
-class RunLockedError(RuntimeError):
-    """Another live process holds this run's lock (a double spawn); see :func:`run_lock`."""
-
-
-@contextlib.contextmanager
-def run_lock(run_dir: str | Path, wait_s: float = 0.0, poll_s: float = 2.0) -> Iterator[None]:
-    """Exclusive ``flock`` on ``<run_dir>/.train.lock`` for the lifetime of a trainer.
-
-    The kernel drops the lock when its holder dies, so a killed job never leaves a stale lock; a
-    duplicate job waits up to ``wait_s`` and then raises :class:`RunLockedError` rather than
-    training the same run twice into the same files.
-    """
-    path = RunDir(run_dir).lock
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        deadline = time.monotonic() + wait_s
-        while True:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() >= deadline:
-                    holder = Path(path).read_text().strip() or "unknown"
-                    raise RunLockedError(f"{run_dir} is being trained by another process ({holder})") from None
-                time.sleep(poll_s)
-        os.ftruncate(fd, 0)
-        os.write(fd, f"pid {os.getpid()} on {os.uname().nodename} job {slurm_job_id()}\n".encode())
-        yield
-    finally:
-        os.close(fd)  # releases the lock
-
-
-# --- checkpoint on signal ---------------------------------------------------------------------------
-
-class StopRequest:
-    """Turns submitit's immediate USR2 handler into "checkpoint at the next safe point, then requeue".
-
-    ``requested()`` is what the training loop polls after each update. The env worker processes
-    must survive the signal: SLURM signals every process of the step, and USR2 terminates a
-    process that does not handle it. :meth:`install` therefore blocks USR2 in the main thread, so
-    that every worker created afterwards (fork, forkserver or spawn) inherits a mask that blocks
-    it, and starts an idle helper thread that keeps it unblocked: the kernel delivers the signal
-    to that thread, and Python runs the handler in the main thread as usual.
-    """
-
-    def __init__(self, grace_s: float) -> None:
-        self.grace_s = max(1.0, grace_s)
-        self.signum: int | None = None
-        self._previous: Any = None
-        self._previous_alarm: Any = None
-        self._idle = threading.Event()
-
-    def install(self) -> None:
-        self._previous = signal.getsignal(signal.SIGUSR2)
-        self._previous_alarm = signal.getsignal(signal.SIGALRM)
-        signal.signal(signal.SIGUSR2, self._on_signal)
-        # Started before the main thread blocks USR2, so it inherits the unblocked mask.
-        threading.Thread(target=self._idle.wait, name="m3l-usr2-receiver", daemon=True).start()
-        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGUSR2})
-
-    def _on_signal(self, signum: int, frame: Any) -> None:
-        if self.signum is not None:
-            return
-        self.signum = signum
-        print(f"m3l: caught {signal.Signals(signum).name}; checkpointing at the next safe point "
-              f"(at most {self.grace_s:.0f} s)", file=sys.stderr, flush=True)
-        # The deadline fires in the main thread through SIGALRM (a thread cannot sys.exit it).
-        signal.signal(signal.SIGALRM, self._on_deadline)
-        signal.setitimer(signal.ITIMER_REAL, self.grace_s)
-
-    def _on_deadline(self, signum: int, frame: Any) -> None:
-        print("m3l: no safe point before the grace period ended; requeuing from the newest "
-              "periodic checkpoint", file=sys.stderr, flush=True)
-        self.hand_over()
-
-    def requested(self) -> bool:
-        return self.signum is not None
-
-    def hand_over(self) -> None:
-        """Let submitit's own handler run now: it calls ``checkpoint()``, requeues and exits."""
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        previous = self._previous
-        if callable(previous):
-            previous(self.signum or signal.SIGUSR2, None)
-        raise SystemExit(-1)  # no submitit handler (not under submitit): just stop
-
-    def uninstall(self) -> None:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        if self._previous is not None:
-            signal.signal(signal.SIGUSR2, self._previous)
-        if self._previous_alarm is not None:
-            signal.signal(signal.SIGALRM, self._previous_alarm)
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGUSR2})
-        self._idle.set()
-
-
-def slurm_job_id() -> str:
-    """The id users see (``123_4`` for array task 4), or "-" outside SLURM."""
-    env = os.environ
-    if env.get("SLURM_ARRAY_JOB_ID") and env.get("SLURM_ARRAY_TASK_ID"):
-        return f"{env['SLURM_ARRAY_JOB_ID']}_{env['SLURM_ARRAY_TASK_ID']}"
-    return env.get("SLURM_JOB_ID", "-")
 
 
 class TrainJob:

@@ -84,7 +84,7 @@ class RunDir(os.PathLike):
 
     @property
     def lock(self) -> Path:
-        """The trainer's flock file (:func:`m3l.runs.launch.run_lock`)."""
+        """The trainer's flock file (:func:`m3l.runs.lock.run_lock`)."""
         return self.path / self.LOCK
 
     @property
