@@ -42,9 +42,9 @@ from m3l.runs.cost import (
     guard,
     local_target,
     parse_overrides,
-    run_state,
     slurm_target,
 )
+from m3l.runs.state import run_state
 from m3l.runs.device import DeviceError, resolve_device
 from m3l.evaluation.evaluate import (
     EXIT_EVAL,

@@ -10,6 +10,7 @@ import yaml
 from conftest import TINY_MODEL
 
 from m3l.runs import cost
+from m3l.runs.state import RunState
 from m3l.figures import report as rp
 from m3l.run import main as run_main
 from m3l.spec.load import SlurmConfig, parse_spec
@@ -73,7 +74,7 @@ def test_a_partial_run_costs_only_the_steps_it_has_left():
     quarter = cost.run_cost(runs[0], SlurmConfig(), steps_done=3 * runs[0].train.total_steps // 4)
     assert quarter.env_steps == runs[0].train.total_steps // 4
     assert quarter.wall_h == pytest.approx(full.wall_h / 4)
-    text = cost.format_estimate(runs, SlurmConfig(), states={runs[0].run_id: cost.RunState(
+    text = cost.format_estimate(runs, SlurmConfig(), states={runs[0].run_id: RunState(
         "partial", steps=3 * runs[0].train.total_steps // 4, total=runs[0].train.total_steps)})
     assert f"{runs[0].train.total_steps // 4:,} env steps" in text
 

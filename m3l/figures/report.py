@@ -82,7 +82,7 @@ def mae_run(spec: Spec) -> RunConfig | None:
 def refuse_stale_runs(spec: Spec, results_root: str | Path, runs: list[RunConfig] | None = None) -> None:
     """Tables built from a run trained with another config would report numbers of an experiment
     nobody asked for under this spec's name; the verdict is ``m3l.run --dry-run``'s."""
-    from m3l.runs.cost import run_state  # noqa: PLC0415 (the Snakefile imports this module; keep that cheap)
+    from m3l.runs.state import run_state  # noqa: PLC0415 (the Snakefile imports this module; keep that cheap)
 
     stale = [(cfg, st) for cfg in (spec.runs() if runs is None else runs)
              if (st := run_state(cfg, cfg.run_dir(results_root), count_steps=False)).status == "stale"]

@@ -2,7 +2,8 @@
 
 ``train`` is the training loop (``progress`` what it shows, ``workers`` its env processes),
 ``checkpoint`` the one format of a checkpoint (written atomically, loaded without unpickling code),
-``rundir`` the names of every file of a run directory, ``device`` the device a run asks for,
+``rundir`` the names of every file of a run directory, ``state`` what is in one (todo, partial,
+done or stale against the spec), ``device`` the device a run asks for,
 checked and announced, ``tracking`` TensorBoard and W&B, ``launch`` local and SLURM launching
 (``lock``: one trainer per run directory; ``preemption``: checkpoint on SLURM's signal). ``cost``,
 ``calibration`` and ``measure`` say what a spec's runs will cost before they start (the estimate, the cost guard

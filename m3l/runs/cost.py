@@ -23,10 +23,8 @@ Without a calibration the update of another model size is the paper model's rate
 width^2 x depth proxy, and start-up is not counted. ``--throughput NAME=VALUE`` replaces a
 built-in (and the calibrated figure it stands for).
 
-What is left to pay depends on what is already on disk, so this module also judges each run
-directory (:func:`run_state`: todo, partial, done or stale). The same verdict is what
-``--dry-run`` prints and what :mod:`m3l.figures.report` checks before it aggregates, so that no stage
-reports, counts or aggregates a run trained from another config than the spec's.
+What is left to pay depends on what is already on disk: each run directory's
+:func:`m3l.runs.state.run_state` (todo, partial, done or stale) decides what an estimate counts.
 
 :func:`guard` is the cost guard of ``m3l.run`` with the local launcher: a spec whose remaining
 training on this machine would take longer than ``--max-hours`` (24 by default) is refused
@@ -46,11 +44,9 @@ from typing import Any, Literal
 
 from m3l.runs import calibration as cal_mod
 from m3l.runs.calibration import Calibration, Entry
-from m3l.runs.checkpoint import latest_valid_checkpoint
 from m3l.spec.schema import ModelConfig, RunConfig, SlurmConfig, cpus_for
 from m3l.methods import get_method
-from m3l.runs.rundir import RunDir
-from m3l.runs.train import stored_config_differences
+from m3l.runs.state import RunState
 
 
 @dataclass(frozen=True)
@@ -96,43 +92,6 @@ THROUGHPUT: dict[str, Constant] = {
 }
 DEFAULT_MAX_HOURS = 24.0
 EXIT_COST = 5  # m3l.run: refused by the cost guard
-
-
-# --- what is on disk ----------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class RunState:
-    """A run directory as the spec's config sees it; ``str()`` is the dry-run's state column."""
-
-    status: Literal["todo", "partial", "done", "stale"]
-    steps: int = 0  # env steps already trained and kept (newest valid checkpoint; total when done)
-    total: int = 0
-    differs: tuple[str, ...] = ()  # stale: the dotted fields where the stored config differs
-
-    def __str__(self) -> str:
-        if self.status == "stale":
-            return f"stale (differs: {', '.join(self.differs)})"
-        if self.status == "partial":
-            return f"partial ({self.steps}/{self.total} steps)"
-        return self.status
-
-
-def run_state(cfg: RunConfig, run_dir: str | Path, *, count_steps: bool = True) -> RunState:
-    """What training ``cfg`` into ``run_dir`` would do: refuse it (stale), skip it (done), resume it
-    (partial, from the steps of the newest checkpoint that loads and belongs to this config, as
-    the trainer picks it) or start it (todo). ``count_steps=False`` skips reading checkpoints
-    for callers that only need to know whether the run may be used at all."""
-    total = cfg.train.total_steps
-    differs = stored_config_differences(cfg, run_dir)
-    if differs:
-        return RunState("stale", total=total, differs=tuple(differs))
-    if RunDir(run_dir).is_done:
-        return RunState("done", steps=total, total=total)
-    if count_steps:
-        found = latest_valid_checkpoint(run_dir, cfg.config_hash())
-        if found is not None:
-            return RunState("partial", steps=int(found[1]["num_timesteps"]), total=total)
-    return RunState("todo", total=total)
 
 
 def parse_overrides(items: list[str] | None) -> dict[str, float]:
@@ -365,7 +324,7 @@ class Estimate:
 def estimate(runs: list[RunConfig], where: SlurmConfig | Target, overrides: dict[str, float] | None = None,
              done: set[str] | None = None, states: Mapping[str, RunState] | None = None) -> Estimate:
     """The cost of ``runs`` on ``where``. Runs that ``done`` names, or whose ``states`` (run id ->
-    :func:`run_state`) say done, are listed but not counted; a partial run counts only the steps
+    :func:`m3l.runs.state.run_state`) say done, are listed but not counted; a partial run counts only the steps
     it has left; a stale one counts in full, since it can only be trained afresh."""
     target = where if isinstance(where, Target) else Target("slurm", where, where.gpus)
     states = dict(states or {})

@@ -37,6 +37,7 @@ from typing import Any
 
 from m3l.runs import cost
 from m3l.runs.lock import run_lock, slurm_job_id
+from m3l.runs.state import run_state
 from m3l.runs.preemption import StopRequest
 from m3l.runs.rundir import RunDir
 from m3l.spec.schema import LoggingConfig, RunConfig, SlurmConfig, Spec, cpus_for
@@ -162,7 +163,7 @@ def allocation_checks(runs: list[RunConfig], slurm: SlurmConfig, results_root: s
     more time-outs per run than ``max_requeues`` lets submitit requeue (the run is abandoned
     part-way), or one iteration longer than ``signal_delay_s`` (the time-limit signal then finds
     no safe point to checkpoint, and the iterations since the last periodic checkpoint are redone)."""
-    states = {cfg.run_id: cost.run_state(cfg, cfg.run_dir(results_root)) for cfg in runs}
+    states = {cfg.run_id: run_state(cfg, cfg.run_dir(results_root)) for cfg in runs}
     try:
         target = cost.slurm_target(slurm)
     except ValueError as err:  # an unreadable calibration file: submit anyway, say why no estimate
