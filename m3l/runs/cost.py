@@ -31,6 +31,9 @@ training on this machine would take longer than ``--max-hours`` (24 by default) 
 before anything is made, unless ``--yes`` says it is meant; Snakemake's train jobs pass
 ``--yes`` (their scheduler has already decided where they run), and submitit's jobs do not go
 through ``m3l.run`` at all.
+
+It is one module because the formula above, its built-in constants and the printed estimate name
+the same constants and must change together.
 """
 
 from __future__ import annotations
