@@ -10,6 +10,7 @@ reset are outside the timed part; the rollout and the update are timed separatel
 
     python benchmarks/learner_speed.py --baseline 6b1291b                       # cpu_insertion M3L
     python benchmarks/learner_speed.py --baseline 6b1291b --spec experiments/cpu_door.yaml --run door/m3l/seed0
+    python benchmarks/learner_speed.py --baseline 6b1291b --set train.update_threads=2   # an option vs none
 """
 
 from __future__ import annotations
@@ -39,8 +40,9 @@ try:
 except ImportError:  # a baseline commit from before the stage packages (m3l/spec/, m3l/runs/)
     from m3l.spec import load_spec
     from m3l.train import build_model, make_training_env
-spec_path, run_id, threads = sys.argv[1], sys.argv[2], int(sys.argv[3])
-cfg = next(r for r in load_spec(spec_path).runs() if r.run_id == run_id)
+spec_path, run_id, threads, overrides = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4:]
+spec = load_spec(spec_path, overrides) if overrides else load_spec(spec_path)
+cfg = next(r for r in spec.runs() if r.run_id == run_id)
 th.set_num_threads(threads)
 env = make_training_env(cfg)
 model = build_model(cfg, env)
@@ -60,10 +62,10 @@ os._exit(0)  # skip interpreter teardown (EGL contexts)
 """
 
 
-def run_once(tree: Path, spec: Path, run_id: str, threads: int) -> dict[str, float]:
+def run_once(tree: Path, spec: Path, run_id: str, threads: int, overrides: list[str] = ()) -> dict[str, float]:
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONPATH": str(tree),
            "OMP_NUM_THREADS": str(threads)}
-    out = subprocess.run([sys.executable, "-c", WORKER, str(spec), run_id, str(threads)], cwd=tree, env=env,
+    out = subprocess.run([sys.executable, "-c", WORKER, str(spec), run_id, str(threads), *overrides], cwd=tree, env=env,
                          capture_output=True, text=True)
     for line in out.stdout.splitlines():
         if line.startswith("RESULT "):
@@ -79,6 +81,9 @@ def main() -> None:
     p.add_argument("--run", default="insertion/m3l/seed0", help="run id of the spec to time")
     p.add_argument("--rounds", type=int, default=3, help="baseline/new pairs; the medians are compared")
     p.add_argument("--threads", type=int, default=1, help="torch threads in each worker (the specs use 1)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="spec override for this tree's side only, to time an option the baseline "
+                        "lacks (e.g. train.update_threads=2); repeatable")
     a = p.parse_args()
     spec = a.spec.resolve()
 
@@ -92,7 +97,7 @@ def main() -> None:
             results: dict[str, list[dict[str, float]]] = {"baseline": [], "new": []}
             for r in range(a.rounds):
                 for name, tree in (("baseline", baseline), ("new", ROOT)):
-                    res = run_once(tree.resolve(), spec, a.run, a.threads)
+                    res = run_once(tree.resolve(), spec, a.run, a.threads, a.set if name == "new" else [])
                     results[name].append(res)
                     print(f"round {r + 1} {name:8s}: rollout {res['rollout_s']:6.1f} s, update {res['update_s']:6.1f} s, "
                           f"{res['steps'] / (res['rollout_s'] + res['update_s']):5.1f} env steps/s", flush=True)
@@ -105,7 +110,8 @@ def main() -> None:
 
     print(machine_line())
     print(f"spec {spec.name}, run {a.run}, {results['new'][0]['steps']} env steps per iteration, "
-          f"{a.threads} torch thread(s), baseline {a.baseline_dir or a.baseline}")
+          f"{a.threads} torch thread(s), baseline {a.baseline_dir or a.baseline}"
+          + (f", this tree with {' '.join(a.set)}" if a.set else ""))
     for name in ("baseline", "new"):
         steps = results[name][0]["steps"]
         total = med(name, "rollout_s") + med(name, "update_s")

@@ -197,3 +197,36 @@ def test_one_sensor_hand_shapes_train(tiny_model, method):
     algo.train()
     assert np.isfinite(algo.train_stats["rep_loss"])
     assert algo.policy.action_space.shape == (20,)
+
+
+def test_update_threads_hold_for_the_update_only(tiny_model):
+    """The env workers wait while the learner updates, so ``update_threads`` may use every core
+    then; the rollout's forward passes keep the learner's own thread count."""
+    before = torch.get_num_threads()
+    target = 2 if before != 2 else 1
+    algo = learner(tiny_model, update_threads=target)
+    collect(algo)
+    seen = []
+    inner = algo._minibatch_gradients
+
+    def spy(*args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return inner(*args, **kwargs)
+
+    algo._minibatch_gradients = spy
+    algo.train()
+    assert seen and set(seen) == {target}
+    assert torch.get_num_threads() == before
+
+
+def test_update_threads_enter_the_config_only_when_set():
+    """A run that leaves ``train.update_threads`` unset keeps the config (and directory hash) it had
+    before the option existed; one that sets it is another config."""
+    from m3l.spec.load import parse_spec  # noqa: PLC0415
+
+    spec = {"experiment": "t", "tasks": ["insertion"], "methods": ["m3l"], "seeds": [0]}
+    plain = parse_spec(spec).runs()[0]
+    threaded = parse_spec({**spec, "train": {"update_threads": 2}}).runs()[0]
+    assert "update_threads" not in plain.to_dict()["train"]
+    assert threaded.to_dict()["train"]["update_threads"] == 2
+    assert plain.config_hash() != threaded.config_hash()

@@ -28,6 +28,7 @@ shrinks. Advantages are normalised over the whole minibatch first, as sb3 does.
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -38,6 +39,20 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.utils import explained_variance
 
 from m3l.models.policy import M3LPolicy, amp_context
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None) -> Iterator[None]:
+    """torch's intra-op threads set to ``n`` for the block (None: unchanged), then restored."""
+    if n is None:
+        yield
+        return
+    before = th.get_num_threads()
+    th.set_num_threads(n)
+    try:
+        yield
+    finally:
+        th.set_num_threads(before)
 
 
 class PPOMAE(PPO):
@@ -61,9 +76,11 @@ class PPOMAE(PPO):
         mae_seed: int = 0,
         amp_dtype: th.dtype | None = None,
         compile: bool = False,
+        update_threads: int | None = None,
         **kwargs: Any,
     ):
         self.reconstruction, self.update, self.rep_steps = reconstruction, update, rep_steps
+        self.update_threads = update_threads
         self.micro_batch, self.amp_dtype, self.compile = micro_batch, amp_dtype, compile
         self.mae_seed = mae_seed
         self.train_stats: dict[str, float] = {}
@@ -137,7 +154,12 @@ class PPOMAE(PPO):
 
     def train(self) -> None:
         """sb3's update, the one override: per minibatch, the separate schedule's MAE steps (if
-        any), then one clipped optimizer step on the PPO loss (plus the MAE loss when joint)."""
+        any), then one clipped optimizer step on the PPO loss (plus the MAE loss when joint).
+        ``update_threads`` applies here only: the env workers are idle during the update."""
+        with torch_threads(self.update_threads):
+            self._train_epochs()
+
+    def _train_epochs(self) -> None:
         self.policy.set_training_mode(True)
         optimizers = [self.policy.optimizer] + ([self.mae_optimizer] if self.mae_optimizer else [])
         self._update_learning_rate(optimizers)

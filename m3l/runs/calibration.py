@@ -158,7 +158,10 @@ def update_params(cfg: RunConfig, device: str, amp: str | None = None) -> dict[s
     one linear layer of the head, well under 1% of an update, so insertion (3-D) and door (6-D)
     share a figure."""
     t = cfg.train
-    return {**_network(cfg, device, amp or t.amp), "batch_size": t.batch_size, "micro_batch": t.micro_batch,
+    network = _network(cfg, device, amp or t.amp)
+    if t.update_threads is not None:  # the update runs at its own thread count (PPOMAE.train)
+        network["threads"] = t.update_threads
+    return {**network, "batch_size": t.batch_size, "micro_batch": t.micro_batch,
             "update": t.update, "rep_steps": t.rep_steps, "tactile_dtype": t.tactile_dtype,
             "mask_ratio": t.mask_ratio, "rec_loss": t.rec_loss}
 

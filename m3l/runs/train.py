@@ -112,7 +112,7 @@ def build_model(cfg: RunConfig, env: Any, device: th.device | None = None) -> PP
         rollout_buffer_kwargs={"tactile_dtype": t.tactile_dtype, "seed": derived_seed(cfg.seed, 1)},
         reconstruction=method.reconstruction, update=t.update, rep_steps=t.rep_steps,
         micro_batch=t.micro_batch, mae_seed=derived_seed(cfg.seed, 2),
-        amp_dtype=th.bfloat16 if t.amp == "bf16" else None,
+        amp_dtype=th.bfloat16 if t.amp == "bf16" else None, update_threads=t.update_threads,
     )
 
 

@@ -91,6 +91,11 @@ class TrainConfig(Strict):
         "AVX-512-BF16/AMX"
     )
     torch_threads: PosInt | None = None
+    update_threads: PosInt | None = Field(
+        None, description="torch threads during the update (PPO and MAE epochs); None = torch_threads. "
+        "The env workers wait while the learner updates, so one run alone on a machine can give "
+        "the update every core"
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> TrainConfig:
@@ -173,8 +178,14 @@ class RunConfig(Strict):
         return Path(results_root) / self.experiment / self.run_id
 
     def to_dict(self) -> dict[str, Any]:
-        # A variant-free run dumps (and hashes) exactly as before variants existed.
-        return self.model_dump(mode="json", exclude={"variant"} if self.variant is None else None)
+        # Fields added after runs existed dump (and hash) only when set, so a run that leaves them
+        # unset keeps the directory and hash it had before they existed.
+        exclude: dict[str, Any] = {}
+        if self.variant is None:
+            exclude["variant"] = True
+        if self.train.update_threads is None:
+            exclude["train"] = {"update_threads"}
+        return self.model_dump(mode="json", exclude=exclude or None)
 
     def config_hash(self) -> str:
         return config_hash(self.to_dict())
