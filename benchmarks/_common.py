@@ -27,7 +27,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from m3l.algo import PPOMAE
 from m3l.runs.calibration import cpu_info
 from m3l.runs.measure import fill_buffer, learner_for, peak_rss_gb, stacked_spaces
-from m3l.spec.load import ModelConfig, parse_spec
+from m3l.spec.load import parse_spec
+from m3l.spec.schema import ModelConfig
 
 PAPER_MODEL = ModelConfig().model_dump()
 RELEASE = {  # the release, measured for this project on another 2-core VM (AVX-512, AMX CPU)

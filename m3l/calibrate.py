@@ -63,7 +63,8 @@ from m3l.runs.measure import (
     timer_for,
     vec_env_stepper,
 )
-from m3l.spec.load import SpecError, add_spec_arguments, load_spec, select
+from m3l.spec.load import add_spec_arguments, load_spec, select
+from m3l.spec.schema import SpecError
 from m3l.runs.train import make_training_env
 
 DEFAULT_SECONDS = 5.0

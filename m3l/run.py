@@ -54,7 +54,8 @@ from m3l.evaluation.evaluate import (
     spec_eval_config,
 )
 from m3l.runs.launch import RunLockedError, add_launcher_arguments, launch, run_lock
-from m3l.spec.load import RunConfig, SpecError, add_spec_arguments, load_spec, select
+from m3l.spec.load import add_spec_arguments, load_spec, select
+from m3l.spec.schema import RunConfig, SpecError
 from m3l.runs.train import (
     ConfigMismatchError,
     RunInterrupted,

@@ -27,7 +27,8 @@ from m3l.runs import calibration as cal_mod
 from m3l.runs.calibration import Calibration, Entry
 from m3l.runs.measure import CudaTimer, PeakMemory, WallTimer, run_timed, timer_for
 from m3l.run import main as run_main
-from m3l.spec.load import ModelConfig, SlurmConfig, load_spec, parse_spec
+from m3l.spec.load import load_spec, parse_spec
+from m3l.spec.schema import ModelConfig, SlurmConfig
 
 REPO = Path(__file__).resolve().parents[1]
 HERE = Path(__file__).resolve().parent

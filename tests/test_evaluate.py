@@ -123,7 +123,7 @@ def test_unfinished_or_stale_runs_are_refused(trained, tmp_path):
 
 
 def test_eval_block_is_validated(tmp_path, tiny_model):
-    from m3l.spec.load import SpecError  # noqa: PLC0415
+    from m3l.spec.schema import SpecError  # noqa: PLC0415
 
     with pytest.raises(SpecError, match="eval"):
         load_spec(write_spec(tmp_path, tiny_model, eval=dict(episodes=0)))

@@ -12,7 +12,8 @@ from conftest import TINY_MODEL
 from m3l.runs import cost
 from m3l.figures import report as rp
 from m3l.run import main as run_main
-from m3l.spec.load import SlurmConfig, parse_spec
+from m3l.spec.load import parse_spec
+from m3l.spec.schema import SlurmConfig
 
 TRAIN = dict(n_envs=2, rollout=32, batch_size=16, n_epochs=1, total_steps=64, checkpoint_every=32,
              torch_threads=1)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from m3l.spec.load import SpecError, diff_configs, load_spec, parse_spec
+from m3l.spec.load import diff_configs, load_spec, parse_spec
+from m3l.spec.schema import SpecError
 
 BASE = {"experiment": "e", "tasks": ["insertion"], "methods": ["m3l"], "seeds": [0]}
 

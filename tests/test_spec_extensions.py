@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from m3l.spec.load import SpecError, load_spec
+from m3l.spec.load import load_spec
+from m3l.spec.schema import SpecError
 
 REPO = Path(__file__).resolve().parents[1]
 

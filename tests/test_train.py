@@ -195,7 +195,7 @@ def test_linear_lr_schedule_decays_with_env_steps(tmp_path):
 
 
 def test_unknown_lr_schedule_names_the_field(tmp_path):
-    from m3l.spec.load import SpecError
+    from m3l.spec.schema import SpecError
 
     with pytest.raises(SpecError, match="train.lr_schedule"):
         parse_spec(yaml.safe_load(write_spec(tmp_path / "s.yaml", train={"lr_schedule": "cosine"}).read_text()))

@@ -50,7 +50,8 @@ from m3l.runs.device import describe_device, resolve_device, startup_line
 from m3l.envs.factory import make_vec_env
 from m3l.methods import get_method
 from m3l.models.policy import M3LPolicy
-from m3l.spec.load import LoggingConfig, RunConfig, diff_configs
+from m3l.spec.load import diff_configs
+from m3l.spec.schema import LoggingConfig, RunConfig
 from m3l.runs.tracking import log_iteration, make_logger
 
 LOG_COLUMNS = [

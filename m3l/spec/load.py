@@ -34,27 +34,7 @@ from typing import Any, get_args
 import yaml
 from pydantic import BaseModel, ValidationError
 
-# The schema lives in m3l.spec.schema; these names stay importable from here.
-from m3l.spec.schema import (  # noqa: F401
-    TASK_DEFAULTS,
-    EnvConfig,
-    EvalConfig,
-    Int,
-    LoggingConfig,
-    ModelConfig,
-    NonNegInt,
-    PosInt,
-    ReportConfig,
-    RunConfig,
-    SlurmConfig,
-    Spec,
-    SpecError,
-    Strict,
-    TaskOverride,
-    TrainConfig,
-    WandbConfig,
-    config_hash,
-)
+from m3l.spec.schema import RunConfig, Spec, SpecError
 
 
 class _Loader(yaml.SafeLoader):
