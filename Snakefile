@@ -61,7 +61,7 @@ ROOT = str(config.get("results_root", "results")).rstrip("/")
 LAUNCH = config.get("launcher", f"{sys.executable} -m")
 VIDEO_EPISODES = int(config.get("video_episodes", 1))
 SPEC = load_spec(SPEC_PATH)
-FIG_PARENT = str(config.get("figures_dir") or rp.report_config(SPEC).figures_dir).rstrip("/")
+FIG_PARENT = str(config.get("figures_dir") or SPEC.report.figures_dir).rstrip("/")
 FIG = str(rp.figures_dir(SPEC, FIG_PARENT))  # <parent>/<experiment>, as m3l.figures.report writes it
 MAIN = SPEC.experiment
 
@@ -164,7 +164,7 @@ rule aggregate:
         [f"{ROOT}/{{exp}}/{name}" for name in rp.TABLES],
     params:
         spec=lambda w: SPECS[w.exp][0],
-        report_hash=lambda w: rp.report_config(SPECS[w.exp][1]).config_hash(),
+        report_hash=lambda w: SPECS[w.exp][1].report.config_hash(),
         launch=LAUNCH,
         root=ROOT,
     shell:
@@ -192,7 +192,7 @@ rule figure:
         f"{FIG}/{{name}}.pdf",
     params:
         spec=str(SPEC_PATH),
-        report_hash=rp.report_config(SPEC).config_hash(),
+        report_hash=SPEC.report.config_hash(),
         launch=LAUNCH,
         root=ROOT,
         fig=FIG_PARENT,

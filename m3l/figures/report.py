@@ -20,7 +20,7 @@ Stages (default ``all``, in this order):
   no experiment's figure can overwrite another's or stand in for it as a Snakemake target.
   ``--figure NAME`` builds one (the Snakefile does this).
 
-The spec's ``report:`` block (:class:`ReportConfig`) names the frame-stack experiment's spec
+The spec's ``report:`` block (:class:`m3l.spec.schema.ReportConfig`) names the frame-stack experiment's spec
 (``frame_stack_spec``, relative to the spec file) whose results feed ``frame_stack.pdf`` and
 claim (e); without one, the figure uses this spec's own runs (whatever k they have).
 Every plot is a function of the CSVs above, so figures can be restyled without rerunning anything.
@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from m3l.runs.checkpoint import list_checkpoints
-from m3l.spec.schema import ENV_FIGURE_NAMES, MAEFigureConfig, ReportConfig, RunConfig, Spec, SpecError  # noqa: F401
+from m3l.spec.schema import ENV_FIGURE_NAMES, RunConfig, Spec, SpecError
 from m3l.spec.load import add_spec_arguments, load_spec
 
 if TYPE_CHECKING:
@@ -48,16 +48,12 @@ class ReportError(RuntimeError):
     """Missing results; the message names the runs and files."""
 
 
-def report_config(spec: Spec) -> ReportConfig:
-    return getattr(spec, "report", None) or ReportConfig()
-
-
 def experiment_dir(spec: Spec, results_root: str | Path) -> Path:
     return Path(results_root) / spec.experiment
 
 
 def frame_stack_spec_path(spec: Spec, spec_path: str | Path) -> Path | None:
-    rel = report_config(spec).frame_stack_spec
+    rel = spec.report.frame_stack_spec
     if rel is None:
         return None
     path = Path(spec_path).parent / rel
@@ -68,7 +64,7 @@ def frame_stack_spec_path(spec: Spec, spec_path: str | Path) -> Path | None:
 
 def mae_run(spec: Spec) -> RunConfig | None:
     """The run whose newest checkpoint draws Fig. 10, or None when the spec has no MAE run."""
-    mc = report_config(spec).mae
+    mc = spec.report.mae
     task = mc.task or spec.tasks[0]
     seed = mc.seed if mc.seed is not None else spec.seed_list[0]
     candidates = [r for r in spec.runs() if r.task == task and r.method == mc.method and r.seed == seed]
@@ -124,7 +120,7 @@ def aggregate(spec: Spec, results_root: str | Path = "results") -> dict[str, Pat
     from m3l.tables import aggregate as ag  # noqa: PLC0415
 
     refuse_stale_runs(spec, results_root)
-    rc, out_dir = report_config(spec), experiment_dir(spec, results_root)
+    rc, out_dir = spec.report, experiment_dir(spec, results_root)
     evals = ag.load_eval(_eval_files(spec, results_root))
     logs = ag.load_train_logs(_train_log_identities(spec, results_root))
     paths = {
@@ -168,14 +164,14 @@ def claims(spec: Spec, spec_path: str | Path, results_root: str | Path = "result
 def figures_dir(spec: Spec, override: str | Path | None = None) -> Path:
     """``<override or report.figures_dir>/<experiment>``: the figures dir is a parent shared by
     experiments, and each writes only into its own folder."""
-    parent = Path(override) if override is not None else Path(report_config(spec).figures_dir)
+    parent = Path(override) if override is not None else Path(spec.report.figures_dir)
     return parent / spec.experiment
 
 
 def figure_names(spec: Spec) -> list[str]:
     from m3l.figures.envs import env_figures_for  # noqa: PLC0415
 
-    return [*RESULT_FIGURES, *env_figures_for(spec.tasks, report_config(spec).env_figures)]
+    return [*RESULT_FIGURES, *env_figures_for(spec.tasks, spec.report.env_figures)]
 
 
 def make_figure(name: str, spec: Spec, spec_path: str | Path, results_root: str | Path = "results",
@@ -183,7 +179,7 @@ def make_figure(name: str, spec: Spec, spec_path: str | Path, results_root: str 
     """Build one figure of the spec into the figures directory; returns the PDF's path."""
     from m3l.figures import results as rf  # noqa: PLC0415
 
-    rc, out = report_config(spec), figures_dir(spec, out_dir)
+    rc, out = spec.report, figures_dir(spec, out_dir)
     base = experiment_dir(spec, results_root)
     if name == "learning_curves":
         fig = rf.plot_learning_curves(_read(base / "curves.csv"))
@@ -220,14 +216,14 @@ def _mae_figure(spec: Spec, results_root: str | Path, out: Path) -> Path:
 
     cfg = mae_run(spec)
     if cfg is None:
-        mc = report_config(spec).mae
+        mc = spec.report.mae
         raise ReportError(f"report.mae: no run {mc.task or spec.tasks[0]}/{mc.method}/seed"
                           f"{mc.seed if mc.seed is not None else spec.seed_list[0]} in this spec")
     refuse_stale_runs(spec, results_root, [cfg])
     found = list_checkpoints(cfg.run_dir(results_root))
     if not found:
         raise ReportError(f"run {cfg.run_id}: no checkpoints in {cfg.run_dir(results_root) / 'checkpoints'}")
-    return mae_reconstruction(found[-1], out / "mae_reconstruction.pdf", report_config(spec).mae.samples)
+    return mae_reconstruction(found[-1], out / "mae_reconstruction.pdf", spec.report.mae.samples)
 
 
 # --- CLI --------------------------------------------------------------------------------------------
