@@ -220,17 +220,23 @@ def test_area_under_curve_is_the_mean_level_over_the_common_span():
     assert summary["n_seeds"].iloc[0] == 2
 
 
+def log_file(*args, **kwargs):
+    """A train_log.csv as m3l.runs.train writes it: the return is its episode_return column."""
+    return log(*args, **kwargs).rename(columns={"ep_return_mean": "episode_return"})
+
+
 def test_load_train_logs_finds_each_runs_identity(tmp_path):
     meta_run = tmp_path / "run_a"
-    write_csv(log([0, 10], [0, 1]).drop(columns=["task", "method", "seed"])
+    write_csv(log_file([0, 10], [0, 1]).drop(columns=["task", "method", "seed"])
               .assign(loss_mae=0.3), meta_run / "train_log.csv")
     (meta_run / "run.json").write_text(json.dumps(
         {"task": "door", "method": "sequential", "seed": 3, "frame_stack": 4, "lr": 1e-4}))
-    with_columns = write_csv(log([0, 10], [0, 0], seed=1), tmp_path / "b" / "train_log.csv")
-    bare = write_csv(log([0, 10], [1, 1]).drop(columns=["seed"]), tmp_path / "c" / "log.csv")
+    with_columns = write_csv(log_file([0, 10], [0, 0], seed=1), tmp_path / "b" / "train_log.csv")
+    bare = write_csv(log_file([0, 10], [1, 1]).drop(columns=["seed"]), tmp_path / "c" / "log.csv")
 
     df = ag.load_train_logs({meta_run: {}, with_columns: {}, bare: {"seed": 7}})
     assert "loss_mae" not in df and "lr" not in df
+    assert "episode_return" not in df and "ep_return_mean" in df  # the curves' name for it
     runs = df.drop_duplicates(["task", "method", "seed"])
     assert runs[["task", "method", "seed"]].values.tolist() == [
         ["door", "sequential", 3], ["insertion", "m3l", 1], ["insertion", "m3l", 7]]
@@ -238,10 +244,10 @@ def test_load_train_logs_finds_each_runs_identity(tmp_path):
 
 
 def test_load_train_logs_errors_name_the_file(tmp_path):
-    anonymous = write_csv(log([0], [0]).drop(columns=["seed"]), tmp_path / "x" / "train_log.csv")
+    anonymous = write_csv(log_file([0], [0]).drop(columns=["seed"]), tmp_path / "x" / "train_log.csv")
     with pytest.raises(ValueError, match=r"x/train_log\.csv.*seed"):
         ag.load_train_logs([tmp_path / "x"])
-    no_success = write_csv(log([0], [0]).drop(columns=["success_rate"]), tmp_path / "y.csv")
+    no_success = write_csv(log_file([0], [0]).drop(columns=["success_rate"]), tmp_path / "y.csv")
     with pytest.raises(ValueError, match=r"y\.csv.*'success_rate'"):
         ag.load_train_logs([no_success])
     with pytest.raises(FileNotFoundError):

@@ -52,10 +52,11 @@ OPTIONAL_ID_COLUMNS: tuple[str, ...] = ("experiment", "frame_stack")
 EVAL_METRICS: tuple[str, ...] = ("success", "return", "length")
 
 RUN_ID_COLUMNS: tuple[str, ...] = ("task", "method", "seed")
-TRAIN_LOG_COLUMNS: tuple[str, ...] = ("env_steps", "ep_return_mean", "success_rate")
+# The columns of m3l.runs.train's train_log.csv that the curves read (its columns are pinned).
+TRAIN_LOG_COLUMNS: tuple[str, ...] = ("env_steps", "episode_return", "success_rate")
+# curves.csv and auc.csv, whose files exist too, call the training return ep_return_mean.
+CURVE_NAMES: dict[str, str] = {"episode_return": "ep_return_mean"}
 CURVE_METRICS: tuple[str, ...] = ("success_rate", "ep_return_mean")
-# Column names of m3l.runs.train's train_log.csv that mean the same as ours.
-TRAIN_LOG_ALIASES: dict[str, str] = {"episode_return": "ep_return_mean"}
 # Files in a run directory that may carry its identity (task, method, seed, frame_stack).
 RUN_META_FILES: tuple[str, ...] = ("run.json", "spec.json", "config.json")
 
@@ -146,7 +147,8 @@ def load_train_logs(
     precedence, from the mapping value when ``runs`` is a ``{path: identity}`` mapping, then from
     a metadata file next to the log (``RUN_META_FILES``), then from columns already in the CSV.
     Directory names are never parsed: they are hashes and layouts that may change.
-    Loss columns are dropped; only ``TRAIN_LOG_COLUMNS`` are kept.
+    Loss columns are dropped; only ``TRAIN_LOG_COLUMNS`` are kept, under the curves' names
+    (``CURVE_NAMES``).
     """
     if isinstance(runs, Mapping):
         items = [(f, dict(ident)) for p, ident in runs.items()
@@ -159,14 +161,13 @@ def load_train_logs(
 
 def _read_train_log(path: Path, explicit: dict) -> pd.DataFrame:
     df = _read_csv(path)
-    df = df.rename(columns={k: v for k, v in TRAIN_LOG_ALIASES.items() if v not in df})
     _require_columns(df, TRAIN_LOG_COLUMNS, path)
     ident = {**_identity_from_columns(df, path), **_identity_from_meta(path.parent), **explicit}
     missing = [k for k in RUN_ID_COLUMNS if k not in ident]
     if missing:
         raise ValueError(f"{path}: cannot tell the run's {', '.join(missing)}: give them in a "
                          f"{'/'.join(RUN_META_FILES)} next to it, as columns, or in a mapping")
-    out = df[list(TRAIN_LOG_COLUMNS)].astype(float)
+    out = df[list(TRAIN_LOG_COLUMNS)].astype(float).rename(columns=CURVE_NAMES)
     for key in (*OPTIONAL_ID_COLUMNS, *RUN_ID_COLUMNS):
         if key in ident:
             out.insert(0, key, ident[key])
