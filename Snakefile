@@ -42,6 +42,7 @@ from pathlib import Path
 if config.get("preload"):
     runpy.run_path(config["preload"])
 
+from m3l.catalog import RESULT_FIGURE_TABLES, TABLES
 from m3l.figures import report as rp
 from m3l.evaluation.evaluate import spec_eval_config
 from m3l.spec.load import load_spec
@@ -90,20 +91,17 @@ def run_dirs(exp):
 
 
 def tables(exp):
-    return [f"{ROOT}/{exp}/{name}" for name in rp.TABLES]
+    return [f"{ROOT}/{exp}/{name}" for name in TABLES]
 
 
 def figure_inputs(wildcards):
+    """The tables of m3l.catalog.RESULT_FIGURE_TABLES (the frame-stack experiment's for
+    frame_stack); the MAE figure reads its run; env figures depend on code only."""
     name = wildcards.name
-    if name == "generalization":
-        return [f"{ROOT}/{MAIN}/summary.csv"]
-    if name in ("baselines", "learning_curves"):
-        return [f"{ROOT}/{MAIN}/curves.csv"]
-    if name == "frame_stack":
-        return [f"{ROOT}/{FS_EXP}/curves.csv"]
     if name == "mae_reconstruction":
         return [] if MAE_RUN is None else [str(MAE_RUN.run_dir(ROOT) / "done.json")]
-    return []  # env figures depend on code only
+    exp = FS_EXP if name == "frame_stack" else MAIN
+    return [f"{ROOT}/{exp}/{table}" for table in RESULT_FIGURE_TABLES.get(name, ())]
 
 
 wildcard_constraints:
@@ -161,7 +159,7 @@ rule aggregate:
     input:
         lambda w: [f"{ROOT}/{r}/eval.csv" for r in run_dirs(w.exp)],
     output:
-        [f"{ROOT}/{{exp}}/{name}" for name in rp.TABLES],
+        [f"{ROOT}/{{exp}}/{name}" for name in TABLES],
     params:
         spec=lambda w: SPECS[w.exp][0],
         report_hash=lambda w: SPECS[w.exp][1].report.config_hash(),

@@ -9,7 +9,7 @@ The folders are the pipeline, and imports only go down it (tests/test_imports.py
     runs/         resolved config -> run directory: training, checkpoints, launching, cost
     spec/         spec files -> validated, resolved run configs
     envs/ models/ algo/   the tasks, the networks, PPO with the MAE loss
-    methods, atomic       the method presets; atomic file writes
+    catalog, methods, atomic   the name tables; the method presets; atomic file writes
 """
 
 __version__ = "0.1.0"

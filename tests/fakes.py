@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from m3l.envs.factory import TaskEntry, register_task
+from m3l.catalog import TaskEntry, register_task
 
 
 class FakeVisuoTactileEnv(gym.Env):

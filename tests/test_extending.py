@@ -15,7 +15,8 @@ import yaml
 from conftest import TINY_MODEL
 from gymnasium import spaces
 
-from m3l.envs.factory import TASK_TABLE, TaskEntry, make_env
+from m3l.catalog import TASK_TABLE, TaskEntry
+from m3l.envs.factory import make_env
 from m3l.methods import METHODS, Method
 from m3l.run import main as run_main
 

@@ -27,7 +27,8 @@ from m3l.runs.checkpoint import (
     list_checkpoints,
     load_checkpoint,
 )
-from m3l.spec.schema import CONDITIONS, config_hash
+from m3l.catalog import CONDITION_SEED_CODES
+from m3l.spec.schema import config_hash
 from m3l.evaluation.evaluate import COLUMNS, EVAL_FILE, PROVENANCE_FILE, episode_seed, evaluate_run, spec_hash
 from m3l.spec.load import load_spec, parse_spec
 from m3l.runs.train import LOG_COLUMNS, RECORD_KEYS, derived_seed, train_run
@@ -377,12 +378,12 @@ SPEC_NAMES = list(CONFIG_HASHES)
 def test_episode_seeds_are_pinned():
     """episode_seed(base, run_seed, condition, episode) is the reset seed of every evaluation
     episode (common random numbers across methods and checkpoints). A changed formula or a
-    reordered CONDITIONS tuple (the condition enters as its index) would silently give every
+    changed condition code (the condition enters as its code) would silently give every
     evaluation episode other starts, so new eval.csv files would no longer be comparable with
     old ones."""
     assert {key: episode_seed(*key) for key in EPISODE_SEEDS} == EPISODE_SEEDS
     assert all(type(episode_seed(*key)) is int for key in EPISODE_SEEDS)
-    assert CONDITIONS == ("test", "train")  # its order enters every seed above
+    assert CONDITION_SEED_CODES == {"test": 0, "train": 1}  # they enter every seed above
 
 
 def test_derived_seeds_are_pinned():

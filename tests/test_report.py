@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 import yaml
 
+from m3l.catalog import RESULT_FIGURES
 from m3l.figures import report as rp
 from m3l.run import main as run_main
 from m3l.spec.load import load_spec
@@ -79,7 +80,7 @@ def test_report_writes_summary_robust_claims_and_figures(tree):
 
     claims = (root / "rep" / "claims.md").read_text()
     assert claims.startswith("# Claims") and "| a |" in claims and "| e |" in claims
-    for name in rp.RESULT_FIGURES:
+    for name in RESULT_FIGURES:
         assert is_pdf(figs / "rep" / f"{name}.pdf"), name  # <figures dir>/<experiment>/
     assert not list(figs.glob("*.pdf"))
 

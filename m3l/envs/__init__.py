@@ -16,12 +16,13 @@ silence()  # before robosuite or gymnasium-robotics is imported
 
 from gymnasium.envs.registration import register  # noqa: E402
 
+from m3l.catalog import TASK_TABLE  # noqa: E402
 from m3l.envs.wrappers import frame_stack  # noqa: E402
 
-register(id="m3l/Insertion-v0", entry_point="m3l.envs.insertion:InsertionEnv", max_episode_steps=300)
-register(id="m3l/Door-v0", entry_point="m3l.envs.door:DoorEnv", max_episode_steps=300)
-register(id="m3l/HandRotate-v0", entry_point="m3l.envs.hand:HandRotateEnv", max_episode_steps=100)
+# The ids are the task table's (m3l.catalog.TASK_TABLE); entry points and time limits the envs'.
+for _task, _entry_point, _limit in (("insertion", "m3l.envs.insertion:InsertionEnv", 300),
+                                    ("door", "m3l.envs.door:DoorEnv", 300),
+                                    ("hand", "m3l.envs.hand:HandRotateEnv", 100)):
+    register(id=TASK_TABLE[_task].env_id, entry_point=_entry_point, max_episode_steps=_limit)
 
-TASKS = {"insertion": "m3l/Insertion-v0", "door": "m3l/Door-v0", "hand": "m3l/HandRotate-v0"}
-
-__all__ = ["TASKS", "frame_stack"]
+__all__ = ["frame_stack"]

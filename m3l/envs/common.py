@@ -12,10 +12,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-STATE_TYPES = ("vision", "touch", "vision_and_touch")
-CONDITIONS = ("train", "test")
-IMAGE_SIZE = 64
-TACTILE_SIZE = 32
+from m3l.catalog import IMAGE_SIZE, STATE_TYPES, TACTILE_SIZE
 
 
 def check_choice(name: str, value: Any, allowed: Iterable[Any]) -> Any:

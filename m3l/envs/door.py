@@ -82,9 +82,8 @@ from robosuite.environments.manipulation.door import Door
 from robosuite.models.grippers import GRIPPER_MAPPING, Robotiq85Gripper
 from robosuite.utils.binding_utils import MjSim
 
+from m3l.catalog import CONDITIONS, STATE_TYPES
 from m3l.envs.common import (
-    CONDITIONS,
-    STATE_TYPES,
     check_choice,
     observation_space,
     uses_touch,

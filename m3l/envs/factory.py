@@ -1,55 +1,23 @@
 """One place that turns (task, config, seed, condition) into an env, for training and evaluation.
 
-Tasks are looked up in ``TASK_TABLE`` rather than hard-coded so that tests (and later tasks) can
-register their own entry; a training env and an evaluation env of the same task therefore always
-get the same wrappers, in the same order (TimeLimit from registration -> frame stack -> Monitor).
+Tasks are looked up in :data:`m3l.catalog.TASK_TABLE` rather than hard-coded so that tests (and
+later tasks) can register their own entry; a training env and an evaluation env of the same task
+therefore always get the same wrappers, in the same order (TimeLimit from registration -> frame
+stack -> Monitor).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
-from m3l.envs import TASKS, frame_stack
+from m3l.catalog import TaskEntry, get_task
+from m3l.envs import frame_stack
 from m3l.methods import get_method
-
-
-@dataclass(frozen=True)
-class TaskEntry:
-    """How to build a task: a gymnasium id or a factory, and which config keys it understands.
-
-    ``env_options`` lists the ``env:`` config fields forwarded as constructor kwargs when set.
-    """
-
-    num_tactile: int
-    action_dim: int
-    env_id: str | None = None
-    factory: Callable[..., gym.Env] | None = None
-    env_options: tuple[str, ...] = ()
-    default_kwargs: dict[str, Any] = field(default_factory=dict)
-
-
-TASK_TABLE: dict[str, TaskEntry] = {
-    "insertion": TaskEntry(2, 3, TASKS["insertion"], env_options=("pad_resolution",)),
-    "door": TaskEntry(2, 6, TASKS["door"], env_options=("pad_resolution",)),
-    "hand": TaskEntry(1, 20, TASKS["hand"]),
-}
-
-
-def register_task(name: str, entry: TaskEntry) -> None:
-    TASK_TABLE[name] = entry
-
-
-def get_task(name: str) -> TaskEntry:
-    try:
-        return TASK_TABLE[name]
-    except KeyError:
-        raise ValueError(f"unknown task {name!r}; choose one of {sorted(TASK_TABLE)}") from None
 
 
 def _build(entry: TaskEntry, kwargs: dict[str, Any], max_episode_steps: int | None) -> gym.Env:

@@ -57,11 +57,8 @@ from gymnasium_robotics.envs.shadow_dexterous_hand.manipulate_block import (
 )
 from gymnasium_robotics.utils import rotations
 
+from m3l.catalog import CONDITIONS, IMAGE_SIZE, STATE_TYPES, TACTILE_SIZE
 from m3l.envs.common import (
-    CONDITIONS,
-    IMAGE_SIZE,
-    STATE_TYPES,
-    TACTILE_SIZE,
     check_choice,
     observation_space,
     uses_touch,

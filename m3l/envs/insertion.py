@@ -26,9 +26,8 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from m3l.catalog import CONDITIONS, IMAGE_SIZE, STATE_TYPES
 from m3l.envs.common import (
-    CONDITIONS,
-    IMAGE_SIZE,
     check_choice,
     observation_space,
     uses_touch,
@@ -123,7 +122,7 @@ class InsertionEnv(gym.Env):
         U[-start_range, start_range], hole x, y ~ U[lo, hi). Any other value is an easier (or
         harder) task than the paper's and is recorded as such in the run's config.
         """
-        self.state_type = check_choice("state_type", state_type, ("vision", "touch", "vision_and_touch"))
+        self.state_type = check_choice("state_type", state_type, STATE_TYPES)
         self.condition = check_choice("condition", condition, CONDITIONS)
         self.pad_resolution = check_choice("pad_resolution", pad_resolution, PAD_RESOLUTIONS)
         self.render_mode = check_choice("render_mode", render_mode, (None, "rgb_array"))

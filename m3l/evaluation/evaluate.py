@@ -54,9 +54,10 @@ import m3l
 from m3l.evaluation import video
 from m3l.atomic import atomic_write_json, atomic_write_text
 from m3l.runs.checkpoint import EXIT_UNUSABLE, CheckpointError, list_checkpoints, load_policy
-from m3l.spec.schema import CONDITIONS, EvalConfig, RunConfig, Spec, SpecError, config_hash
+from m3l.spec.schema import EvalConfig, RunConfig, Spec, SpecError, config_hash
 from m3l.runs.device import DeviceError, describe_device, resolve_device, startup_line
-from m3l.envs.factory import get_task, make_env
+from m3l.catalog import CONDITION_SEED_CODES, get_task
+from m3l.envs.factory import make_env
 from m3l.spec.load import add_spec_arguments, load_spec, select
 
 EVAL_FILE, PROVENANCE_FILE = "eval.csv", "eval.json"
@@ -98,8 +99,9 @@ def select_checkpoints(run_id: str, run_dir: str | Path, n: int, require_done: b
 
 
 def episode_seed(base: int, run_seed: int, condition: str, episode: int) -> int:
-    """The reset seed of one evaluation episode; independent of method and checkpoint."""
-    return int(np.random.SeedSequence([base, run_seed, CONDITIONS.index(condition), episode])
+    """The reset seed of one evaluation episode; independent of method and checkpoint. The
+    condition enters as its pinned code, never as a position in a display tuple."""
+    return int(np.random.SeedSequence([base, run_seed, CONDITION_SEED_CODES[condition], episode])
                .generate_state(1)[0])
 
 

@@ -12,9 +12,9 @@ built is left out, and the figure says which and why, so that a partial checkout
 The other env figures (``observations``, ``objects``, ``generalization_examples`` from
 ``m3l.figures.insertion``; ``inhand_tactile`` from ``m3l.figures.hand``) are wrapped here under
 one ``(out_dir, pad_resolution) -> Path`` signature so that the report and the Snakefile can call
-every env figure the same way. :data:`ENV_FIGURE_TASKS` says which tasks each one shows, so
-that a report draws only the scenes of its spec's tasks (an insertion-only spec otherwise spent
-a minute building door and hand scenes nobody asked for).
+every env figure the same way. :data:`m3l.catalog.ENV_FIGURE_TASKS` says which tasks each one
+shows, so that a report draws only the scenes of its spec's tasks (an insertion-only spec
+otherwise spent a minute building door and hand scenes nobody asked for).
 """
 
 from __future__ import annotations
@@ -31,8 +31,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 from matplotlib.figure import Figure
 
-TASK_ORDER = ("insertion", "door", "hand")
-TASK_TITLES = {"insertion": "Tactile Insertion", "door": "Door Opening", "hand": "In-hand Rotation"}
+from m3l.catalog import ENV_FIGURE_TASKS, TASK_TITLES, TASKS
+
 Pair = tuple[np.ndarray, np.ndarray, str]
 
 
@@ -99,7 +99,7 @@ def task_pair(task: str, size: int, pad_resolution: int) -> Pair:
     return own(size, pad_resolution) if own is not None else PROVIDERS[task](size, pad_resolution)
 
 
-def envs_figure(tasks: Sequence[str] = TASK_ORDER, size: int = 480, pad_resolution: int = 32) -> Figure:
+def envs_figure(tasks: Sequence[str] = TASKS, size: int = 480, pad_resolution: int = 32) -> Figure:
     pairs, skipped = {}, {}
     for task in tasks:
         try:
@@ -126,7 +126,7 @@ def envs_figure(tasks: Sequence[str] = TASK_ORDER, size: int = 480, pad_resoluti
 
 # --- the env figure set under one signature -----------------------------------------------------------
 
-def envs(out: Path, pad_resolution: int, size: int = 480, tasks: Sequence[str] = TASK_ORDER) -> Path:
+def envs(out: Path, pad_resolution: int, size: int = 480, tasks: Sequence[str] = TASKS) -> Path:
     from m3l.figures.results import save_pdf  # noqa: PLC0415
 
     return save_pdf(envs_figure(tasks, size, pad_resolution), Path(out) / "envs.pdf")
@@ -156,18 +156,8 @@ ENV_FIGURES: dict[str, Callable[[Path, int], Path]] = {
 }
 
 
-# The tasks each env figure shows; None: one (initial, completed) pair per task it is given.
-ENV_FIGURE_TASKS: dict[str, tuple[str, ...] | None] = {
-    "observations": ("insertion",),
-    "envs": None,
-    "generalization_examples": ("insertion",),
-    "objects": ("insertion",),
-    "inhand_tactile": ("hand",),
-}
-
-
 def _in_task_order(tasks: Sequence[str]) -> list[str]:
-    return [t for t in TASK_ORDER if t in tasks] + [t for t in tasks if t not in TASK_ORDER]
+    return [t for t in TASKS if t in tasks] + [t for t in tasks if t not in TASKS]
 
 
 def env_figures_for(tasks: Sequence[str], names: Sequence[str] = tuple(ENV_FIGURES)) -> list[str]:
@@ -177,11 +167,11 @@ def env_figures_for(tasks: Sequence[str], names: Sequence[str] = tuple(ENV_FIGUR
 
 def make_env_figure(name: str, out: str | Path, pad_resolution: int = 32,
                     tasks: Sequence[str] | None = None) -> Path:
-    """``tasks`` (default: all of :data:`TASK_ORDER`) picks the panels of ``envs``."""
+    """``tasks`` (default: all of :data:`TASKS`) picks the panels of ``envs``."""
     if name not in ENV_FIGURES:
         raise ValueError(f"unknown env figure {name!r}; choose from {sorted(ENV_FIGURES)}")
     if name == "envs":
-        return envs(Path(out), pad_resolution, tasks=_in_task_order(tasks) if tasks is not None else TASK_ORDER)
+        return envs(Path(out), pad_resolution, tasks=_in_task_order(tasks) if tasks is not None else TASKS)
     return ENV_FIGURES[name](Path(out), pad_resolution)
 
 

@@ -20,9 +20,10 @@ Stages (default ``all``, in this order):
   no experiment's figure can overwrite another's or stand in for it as a Snakemake target.
   ``--figure NAME`` builds one (the Snakefile does this).
 
-The spec's ``report:`` block (:class:`m3l.spec.schema.ReportConfig`) names the frame-stack experiment's spec
-(``frame_stack_spec``, relative to the spec file) whose results feed ``frame_stack.pdf`` and
-claim (e); without one, the figure uses this spec's own runs (whatever k they have).
+The spec's ``report:`` block (:class:`m3l.spec.schema.ReportConfig`) names the frame-stack
+experiment's spec (``frame_stack_spec``, relative to the spec file) whose results feed
+``frame_stack.pdf`` and claim (e); without one, the figure uses this spec's own runs (whatever k
+they have).
 Every plot is a function of the CSVs above, so figures can be restyled without rerunning anything.
 """
 
@@ -33,15 +34,13 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from m3l.catalog import ENV_FIGURE_NAMES, RESULT_FIGURE_TABLES, RESULT_FIGURES
 from m3l.runs.checkpoint import list_checkpoints
-from m3l.spec.schema import ENV_FIGURE_NAMES, RunConfig, Spec, SpecError
 from m3l.spec.load import add_spec_arguments, load_spec
+from m3l.spec.schema import RunConfig, Spec, SpecError
 
 if TYPE_CHECKING:
     import pandas as pd
-
-RESULT_FIGURES = ("learning_curves", "generalization", "baselines", "frame_stack", "mae_reconstruction")
-TABLES = ("summary.csv", "robust.csv", "curves.csv", "auc.csv")
 
 
 class ReportError(RuntimeError):
@@ -174,6 +173,12 @@ def figure_names(spec: Spec) -> list[str]:
     return [*RESULT_FIGURES, *env_figures_for(spec.tasks, spec.report.env_figures)]
 
 
+def _figure_table(name: str, base: Path) -> pd.DataFrame:
+    """The table figure ``name`` is drawn from: the catalog's, which the Snakefile declares too."""
+    (table,) = RESULT_FIGURE_TABLES[name]
+    return _read(base / table)
+
+
 def make_figure(name: str, spec: Spec, spec_path: str | Path, results_root: str | Path = "results",
                 out_dir: str | Path | None = None) -> Path:
     """Build one figure of the spec into the figures directory; returns the PDF's path."""
@@ -181,14 +186,14 @@ def make_figure(name: str, spec: Spec, spec_path: str | Path, results_root: str 
 
     rc, out = spec.report, figures_dir(spec, out_dir)
     base = experiment_dir(spec, results_root)
+    curve_metric = "success_rate" if rc.metric == "success" else "ep_return_mean"
     if name == "learning_curves":
-        fig = rf.plot_learning_curves(_read(base / "curves.csv"))
+        fig = rf.plot_learning_curves(_figure_table(name, base))
         rf.save_png(fig, out / f"{name}.png")  # the one figure users open first: also a PNG
     elif name == "generalization":
-        fig = rf.plot_generalization(_read(base / "summary.csv"), metric=rc.metric)
+        fig = rf.plot_generalization(_figure_table(name, base), metric=rc.metric)
     elif name == "baselines":
-        fig = rf.plot_baselines(_read(base / "curves.csv"), metric="success_rate" if rc.metric == "success"
-                                else "ep_return_mean")
+        fig = rf.plot_baselines(_figure_table(name, base), metric=curve_metric)
     elif name == "frame_stack":
         fs_path = frame_stack_spec_path(spec, spec_path)
         if fs_path is not None:
@@ -198,8 +203,7 @@ def make_figure(name: str, spec: Spec, spec_path: str | Path, results_root: str 
         else:
             task = "insertion" if "insertion" in spec.tasks else spec.tasks[0]
             method = "m3l" if "m3l" in spec.methods else spec.methods[0]
-        fig = rf.plot_frame_stack(_read(base / "curves.csv"), task=task, method=method,
-                                  metric="success_rate" if rc.metric == "success" else "ep_return_mean")
+        fig = rf.plot_frame_stack(_figure_table(name, base), task=task, method=method, metric=curve_metric)
     elif name == "mae_reconstruction":
         return _mae_figure(spec, results_root, out)
     elif name in ENV_FIGURE_NAMES:

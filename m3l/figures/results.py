@@ -19,10 +19,11 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from m3l.tables.aggregate import METHODS, TASKS
 from m3l.atomic import atomic_write_bytes
+from m3l.catalog import MAIN_FRAME_STACK, TASK_TITLES, TASKS
+from m3l.methods import METHODS
 
-METHOD_ORDER: tuple[str, ...] = METHODS
+METHOD_ORDER: tuple[str, ...] = tuple(METHODS)
 METHOD_LABELS: dict[str, str] = {
     "m3l": "M3L",
     "m3l_vision_policy": "M3L (vision policy)",
@@ -32,11 +33,6 @@ METHOD_LABELS: dict[str, str] = {
 }
 METHOD_PALETTE: dict[str, tuple[float, float, float]] = dict(
     zip(METHOD_ORDER, sns.color_palette("colorblind", len(METHOD_ORDER))))
-TASK_LABELS: dict[str, str] = {
-    "insertion": "Tactile Insertion",
-    "door": "Door Opening",
-    "hand": "In-hand Rotation",
-}
 METRIC_LABELS: dict[str, str] = {
     "success": "Success rate",
     "return": "Return",
@@ -45,7 +41,6 @@ METRIC_LABELS: dict[str, str] = {
     "ep_return_mean": "Episode return",
 }
 UNKNOWN_COLOUR = (0.5, 0.5, 0.5)
-MAIN_FRAME_STACK = 4
 STYLE = "whitegrid"
 # A rate's axis is always its whole range: autoscaling an all-zero curve gives +-0.04, which
 # reads as noise around a level instead of "nothing learned". Curves get a margin so a line at 0
@@ -85,7 +80,7 @@ def _main_setting(df: pd.DataFrame) -> pd.DataFrame:
 def _task_axes(fig: Figure, tasks: Sequence[str], sharey: bool):
     axes = fig.subplots(1, len(tasks), squeeze=False, sharey=sharey)[0]
     for ax, task in zip(axes, tasks):
-        ax.set_title(TASK_LABELS.get(task, task))
+        ax.set_title(TASK_TITLES.get(task, task))
     return axes
 
 
@@ -254,7 +249,7 @@ def plot_learning_curves(curves: pd.DataFrame) -> Figure:
                 if metric in RATE_METRICS:
                     _rate_axis(ax)  # a rate: never an axis around 0 that invents negative rates
                 if row == 0:
-                    ax.set_title(TASK_LABELS.get(task, task))
+                    ax.set_title(TASK_TITLES.get(task, task))
                 if col == 0:
                     ax.set_ylabel(METRIC_LABELS.get(metric, metric))
         fig.legend(handles=[Line2D([], [], color=colours[k], label=labels[k], linewidth=2) for k in lines],
@@ -281,7 +276,7 @@ def plot_frame_stack(curves: pd.DataFrame, *, task: str = "insertion", method: s
         labels = {k: f"{k} frame{'s' if k != 1 else ''}" for k in ks}
         ax = fig.subplots()
         _draw_curves(ax, data, "frame_stack", ks, colours, labels)
-        ax.set_title(f"{method_label(method)}, {TASK_LABELS.get(task, task)}")
+        ax.set_title(f"{method_label(method)}, {TASK_TITLES.get(task, task)}")
         ax.set_ylabel(METRIC_LABELS.get(metric, metric))
         if metric in RATE_METRICS:
             _rate_axis(ax)

@@ -11,7 +11,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-IMAGE_SIZE, TACTILE_SIZE, GRID = 64, 32, 8
+from m3l.catalog import IMAGE_SIZE, TACTILE_SIZE
+
+GRID = 8
 IMAGE_PATCH, TACTILE_PATCH = IMAGE_SIZE // GRID, TACTILE_SIZE // GRID
 TOKENS_PER_STREAM = GRID * GRID
 

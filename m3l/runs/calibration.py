@@ -33,7 +33,8 @@ from typing import Any
 
 from m3l.atomic import atomic_write_json
 from m3l.spec.schema import RunConfig
-from m3l.envs.factory import env_kwargs, get_task
+from m3l.catalog import get_task
+from m3l.envs.factory import env_kwargs
 from m3l.methods import get_method
 
 FORMAT = 1

@@ -4,7 +4,8 @@ A spec's blocks configure different stages (``train``/``model``/``env`` the run,
 evaluation, ``slurm:`` the cluster job, ``report:`` tables and figures), but they are validated
 together when a spec loads, so their classes live here rather than in the stages: a stage imports
 this module, never the other way round, and loading a spec imports no stage.
-:mod:`m3l.spec.load` loads, merges and resolves spec files into these classes and re-exports them.
+:mod:`m3l.spec.load` loads, merges and resolves spec files into these classes. Task names come
+from :mod:`m3l.catalog`, so loading a spec imports neither gymnasium nor sb3.
 
 Only ``train``/``model``/``env`` enter a run's resolved :class:`RunConfig` (what a run directory
 is bound to); ``eval``/``slurm``/``report``/``logging`` never do, so editing them never
@@ -31,11 +32,8 @@ from pydantic import (
     model_validator,
 )
 
-from m3l.envs.factory import TASK_TABLE
+from m3l.catalog import ENV_FIGURE_NAMES, EVAL_CONDITIONS, MAIN_FRAME_STACK, TASK_TABLE
 from m3l.methods import METHODS
-
-CONDITIONS = ("test", "train")
-ENV_FIGURE_NAMES = ("observations", "envs", "generalization_examples", "objects", "inhand_tactile")
 
 
 def _integral(value: Any) -> Any:
@@ -77,7 +75,7 @@ class TrainConfig(Strict):
     rec_loss: Literal["all", "masked"] = Field("all", description="release: all patches; MAE paper: masked")
     update: Literal["joint", "separate"] = Field("joint", description="separate = hand's n MAE steps then PPO")
     rep_steps: PosInt = Field(16, description="n: MAE steps per minibatch when update=separate")
-    frame_stack: PosInt = 4
+    frame_stack: PosInt = MAIN_FRAME_STACK
     total_steps: PosInt = 3_000_000
     checkpoint_every: PosInt = 100_000
     micro_batch: PosInt | None = Field(
@@ -203,7 +201,8 @@ class EvalConfig(Strict):
 
     checkpoints: PosInt = Field(4, description="evaluate the last N checkpoints of each run")
     episodes: PosInt = Field(25, description="episodes per checkpoint and condition")
-    conditions: list[Literal["test", "train"]] = Field(default_factory=lambda: ["test", "train"])
+    conditions: list[Literal[EVAL_CONDITIONS]] = Field(  # type: ignore[valid-type]
+        default_factory=lambda: list(EVAL_CONDITIONS))
     deterministic: bool = Field(True, description="mean action (True) or sampled actions")
     seed: NonNegInt = Field(100_000, description="base of the episode seeds")
     device: str = "cpu"

@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 import os
 import warnings
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -30,10 +30,9 @@ import pandas as pd
 from scipy import stats
 
 from m3l.atomic import atomic_write_text
+from m3l.catalog import CONDITIONS, TASKS
+from m3l.methods import METHODS  # its order is the methods' order in every table
 
-TASKS: tuple[str, ...] = ("insertion", "door", "hand")
-METHODS: tuple[str, ...] = ("m3l", "m3l_vision_policy", "sequential", "vision_only", "end_to_end")
-CONDITIONS: tuple[str, ...] = ("train", "test")
 REFERENCE_METHOD = "m3l"
 
 EVAL_COLUMNS: dict[str, str] = {
@@ -491,7 +490,7 @@ def _scores_of(group: pd.DataFrame, task: str, method: str, metric: str) -> np.n
     return group.loc[sel, metric].to_numpy(dtype=float)
 
 
-def _ordered(names: Iterable[str], order: Sequence[str] = METHODS) -> list[str]:
+def _ordered(names: Iterable[str], order: Collection[str] = METHODS) -> list[str]:
     names = set(names)
     return [n for n in order if n in names] + sorted(names - set(order))
 

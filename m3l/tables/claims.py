@@ -26,15 +26,14 @@ from pathlib import Path
 
 import pandas as pd
 
-from m3l.tables.aggregate import TASKS, summarize_auc
+from m3l.catalog import MAIN_FRAME_STACK, TASKS
+from m3l.tables.aggregate import summarize_auc
 
 SUPPORTED = "supported"
 NOT_SUPPORTED = "not supported"
 INCONCLUSIVE = "inconclusive"
 
 REPRESENTATION_METHODS: tuple[str, ...] = ("m3l", "m3l_vision_policy", "sequential", "vision_only")
-# The paper feeds 4 frames to every method outside the frame-stack ablation.
-MAIN_FRAME_STACK = 4
 # Differences this small are float noise (identical seeds give s.e. 0, not exactly 0 diff).
 TOLERANCE = 1e-9
 
