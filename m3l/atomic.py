@@ -42,3 +42,11 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 
 def atomic_write_json(path: str | Path, obj: Any) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+def atomic_save_figure(fig: Any, path: str | Path, **savefig: Any) -> None:
+    """``fig.savefig(**savefig)`` (a matplotlib figure) into ``path``; the format is the suffix's
+    unless ``format`` is given, since a file object carries no name to infer it from."""
+    path = Path(path)
+    savefig.setdefault("format", path.suffix.lstrip("."))
+    atomic_write_bytes(path, lambda f: fig.savefig(f, **savefig))

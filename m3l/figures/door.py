@@ -20,6 +20,7 @@ import mujoco
 import numpy as np
 from matplotlib.figure import Figure
 
+from m3l.atomic import atomic_save_figure
 from m3l.envs.door import MAX_EPISODE_STEPS, VISUAL_GROUPS, DoorEnv
 from m3l.envs.door_oracle import DoorOracle
 from m3l.envs.rendering import CameraRenderer
@@ -123,7 +124,7 @@ def main() -> None:
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "envs_door.pdf"
-    envs_figure(args.seed).savefig(path, dpi=300)
+    atomic_save_figure(envs_figure(args.seed), path, dpi=300)
     print(f"wrote {path}")
 
 

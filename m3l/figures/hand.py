@@ -21,6 +21,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
+from m3l.atomic import atomic_save_figure
 from m3l.envs.hand import GOAL_QUAT, TACTILE_LAYOUT, HandRotateEnv
 
 FINGER_LABELS = {"lf": "little", "rf": "ring", "mf": "middle", "ff": "fore", "th": "thumb"}
@@ -120,7 +121,7 @@ def main() -> None:
     for name, fig in (("inhand_tactile.pdf", tactile_layout_figure()),
                       ("envs_hand.pdf", envs_figure(args.seed))):
         path = args.out / name
-        fig.savefig(path)
+        atomic_save_figure(fig, path)
         print(f"wrote {path}")
 
 

@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt
 import mujoco
 import numpy as np
 
-from m3l.atomic import atomic_write_bytes
+from m3l.atomic import atomic_save_figure
 from m3l.envs.insertion import CONDITION_PEGS, InsertionEnv
 from m3l.envs.insertion_oracle import InsertionOracle
 
@@ -130,7 +130,7 @@ def envs_insertion(out: Path, pad_resolution: int) -> Path:
 def _save(fig: plt.Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    atomic_write_bytes(path, lambda f: fig.savefig(f, format="pdf", dpi=200))
+    atomic_save_figure(fig, path, format="pdf", dpi=200)
     plt.close(fig)
     return path
 

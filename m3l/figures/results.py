@@ -19,7 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from m3l.atomic import atomic_write_bytes
+from m3l.atomic import atomic_save_figure
 from m3l.catalog import MAIN_FRAME_STACK, TASK_TITLES, TASKS
 from m3l.methods import METHODS
 
@@ -291,9 +291,7 @@ def save_pdf(fig: Figure, path: str | os.PathLike) -> Path:
     and an interrupted write never leaves a truncated figure behind."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(
-        path, lambda f: fig.savefig(f, format="pdf", bbox_inches="tight", metadata={"CreationDate": None})
-    )
+    atomic_save_figure(fig, path, format="pdf", bbox_inches="tight", metadata={"CreationDate": None})
     return path
 
 
@@ -301,5 +299,5 @@ def save_png(fig: Figure, path: str | os.PathLike, dpi: int = 150) -> Path:
     """PNG beside the PDF for the figures people open in a browser or a README (atomic too)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(path, lambda f: fig.savefig(f, format="png", dpi=dpi, bbox_inches="tight"))
+    atomic_save_figure(fig, path, format="png", dpi=dpi, bbox_inches="tight")
     return path

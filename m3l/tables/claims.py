@@ -26,6 +26,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from m3l.atomic import atomic_write_text
 from m3l.catalog import MAIN_FRAME_STACK, TASKS
 from m3l.tables.aggregate import summarize_auc
 
@@ -295,7 +296,7 @@ def write_claims_md(claims: Sequence[Claim], path: str | os.PathLike) -> Path:
         lines.append("| " + " | ".join(_cell(x) for x in cells) + " |")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n")
+    atomic_write_text(path, "\n".join(lines) + "\n")
     return path
 
 
