@@ -1,4 +1,5 @@
-"""Statistics of m3l.tables.aggregate on synthetic data whose answers are worked out by hand."""
+"""Statistics of m3l.tables (aggregate, robust, curves) on synthetic data whose answers are worked
+out by hand."""
 
 import json
 import math
@@ -9,6 +10,8 @@ import pandas as pd
 import pytest
 
 from m3l.tables import aggregate as ag
+from m3l.tables import curves as cv
+from m3l.tables import robust as rb
 
 
 def episodes(task="insertion", method="m3l", seed=0, checkpoints=4, n_episodes=25,
@@ -135,23 +138,23 @@ def test_load_eval_rejects_missing_files_duplicates_and_bad_conditions(tmp_path)
 
 
 def test_iqm_is_the_mean_of_the_middle_half():
-    assert ag.iqm(np.array([1, 2, 3, 4, 5, 6, 7, 100.0])) == pytest.approx(4.5)
+    assert rb.iqm(np.array([1, 2, 3, 4, 5, 6, 7, 100.0])) == pytest.approx(4.5)
 
 
 def test_bootstrap_ci_brackets_the_estimate_and_is_reproducible():
     x = np.array([0.1, 0.5, 0.6, 0.7, 0.9])
-    est, low, high = ag.bootstrap_ci(x, reps=500, rng=np.random.default_rng(3))
+    est, low, high = rb.bootstrap_ci(x, reps=500, rng=np.random.default_rng(3))
     assert est == pytest.approx(0.6)  # trims one seed at each end
     assert low <= est <= high and low >= 0.1 and high <= 0.9
-    assert ag.bootstrap_ci(x, reps=500, rng=np.random.default_rng(3)) == (est, low, high)
-    assert ag.bootstrap_ci(np.full(5, 0.3), reps=50) == pytest.approx((0.3, 0.3, 0.3))
+    assert rb.bootstrap_ci(x, reps=500, rng=np.random.default_rng(3)) == (est, low, high)
+    assert rb.bootstrap_ci(np.full(5, 0.3), reps=50) == pytest.approx((0.3, 0.3, 0.3))
 
 
 def test_probability_of_improvement_by_hand():
     # P(X>Y) + P(X=Y)/2 over seed pairs: {1,2} vs {1}: (0.5 + 1) / 2 = 0.75; per-task average.
-    assert ag.probability_of_improvement([[1, 2]], [[1.5]], reps=10)[0] == pytest.approx(0.5)
-    assert ag.probability_of_improvement([[1, 2]], [[1]], reps=10)[0] == pytest.approx(0.75)
-    est, low, high = ag.probability_of_improvement([[1, 2], [5, 6]], [[1], [0, 1]], reps=200)
+    assert rb.probability_of_improvement([[1, 2]], [[1.5]], reps=10)[0] == pytest.approx(0.5)
+    assert rb.probability_of_improvement([[1, 2]], [[1]], reps=10)[0] == pytest.approx(0.75)
+    est, low, high = rb.probability_of_improvement([[1, 2], [5, 6]], [[1], [0, 1]], reps=200)
     assert est == pytest.approx((0.75 + 1.0) / 2)
     assert 0.5 <= low <= est <= high <= 1.0
 
@@ -161,8 +164,8 @@ def test_robust_stats_rows_per_bar_and_improvement_pooled_over_tasks():
                              successes_per_checkpoint=(20 if m == "m3l" else 5) + s)
                     for t in ("insertion", "door") for m in ("m3l", "vision_only")
                     for s in range(5)])
-    robust = ag.robust_stats(df, reps=100, seed=1)
-    assert list(robust.columns) == ["condition", *ag.ROBUST_COLUMNS]
+    robust = rb.robust_stats(df, reps=100, seed=1)
+    assert list(robust.columns) == ["condition", *rb.ROBUST_COLUMNS]
     iqm = robust.query("statistic == 'iqm' and metric == 'success' and task == 'door' "
                        "and method == 'm3l'").iloc[0]
     assert iqm["estimate"] == pytest.approx(22 / 25)  # middle three of (20..24)/25
@@ -172,12 +175,12 @@ def test_robust_stats_rows_per_bar_and_improvement_pooled_over_tasks():
     assert poi["estimate"].iloc[0] == 1.0 and poi["ci_low"].iloc[0] == 1.0
     assert poi["task"].iloc[0] == "insertion+door" and poi["n_tasks"].iloc[0] == 2
     assert (robust["reps"] == 100).all()
-    assert robust.equals(ag.robust_stats(df, reps=100, seed=1))
+    assert robust.equals(rb.robust_stats(df, reps=100, seed=1))
 
 
 def test_write_robust(tmp_path):
-    robust = ag.robust_stats(pd.concat([episodes(seed=s) for s in range(3)]), reps=20)
-    assert ag.write_robust(robust, "smoke", tmp_path) == tmp_path / "smoke" / "robust.csv"
+    robust = rb.robust_stats(pd.concat([episodes(seed=s) for s in range(3)]), reps=20)
+    assert rb.write_robust(robust, "smoke", tmp_path) == tmp_path / "smoke" / "robust.csv"
 
 
 # --------------------------------------------------------------------------- learning curves
@@ -192,7 +195,7 @@ def log(steps, success, *, task="insertion", method="m3l", seed=0, **extra):
 def test_learning_curves_interpolate_each_seed_then_average():
     logs = pd.concat([log([0, 50, 100], [0, 0.5, 1.0], seed=0),
                       log([0, 100], [0, 0], seed=1)])
-    curves = ag.learning_curves(logs, bins=5).query("metric == 'success_rate'")
+    curves = cv.learning_curves(logs, bins=5).query("metric == 'success_rate'")
     assert curves["env_steps"].tolist() == [0, 25, 50, 75, 100]
     at25 = curves.iloc[1]
     assert at25["mean"] == pytest.approx(0.125)  # (0.25 + 0) / 2
@@ -202,20 +205,20 @@ def test_learning_curves_interpolate_each_seed_then_average():
 
 def test_learning_curves_never_extrapolate_a_short_run():
     logs = pd.concat([log([0, 100], [0, 1.0], seed=0), log([0, 50], [0.2, 0.2], seed=1)])
-    curves = ag.learning_curves(logs, bins=[0, 50, 100]).query("metric == 'success_rate'")
+    curves = cv.learning_curves(logs, bins=[0, 50, 100]).query("metric == 'success_rate'")
     assert curves["n_seeds"].tolist() == [2, 2, 1]
     assert curves["mean"].iloc[-1] == 1.0 and math.isnan(curves["se"].iloc[-1])
 
 
 def test_area_under_curve_is_the_mean_level_over_the_common_span():
     logs = pd.concat([log([0, 100], [0, 1.0], seed=0), log([0, 25, 50], [1, 1, 1.0], seed=1)])
-    auc = ag.area_under_curve(logs)
+    auc = cv.area_under_curve(logs)
     # Common span [0, 50]: the ramp's mean there is 0.25.
     assert auc["auc"].tolist() == pytest.approx([0.25, 1.0])
     assert auc[["step_lo", "step_hi"]].values.tolist() == [[0, 50], [0, 50]]
-    only_ramp = ag.area_under_curve(logs.query("seed == 0"), step_range=(50, 100))
+    only_ramp = cv.area_under_curve(logs.query("seed == 0"), step_range=(50, 100))
     assert only_ramp["auc"].iloc[0] == pytest.approx(0.75)
-    summary = ag.summarize_auc(auc)
+    summary = cv.summarize_auc(auc)
     assert summary["auc_mean"].iloc[0] == pytest.approx(0.625)
     assert summary["n_seeds"].iloc[0] == 2
 
@@ -258,12 +261,12 @@ def test_load_train_logs_errors_name_the_file(tmp_path):
 def test_frame_stack_stays_an_integer_through_every_table():
     df = pd.concat([episodes(seed=s, frame_stack=k) for s in range(2) for k in (1, 4)])
     assert ag.summarize(df)["frame_stack"].tolist() == [1, 4]
-    assert str(ag.robust_stats(df, reps=10)["frame_stack"].dtype) == "Int64"
+    assert str(rb.robust_stats(df, reps=10)["frame_stack"].dtype) == "Int64"
     logs = pd.concat([log([0, 10], [0, 1], seed=s, frame_stack=k) for s in range(2)
                       for k in (1, 4)])
-    assert str(ag.learning_curves(logs, bins=3)["frame_stack"].dtype) == "Int64"
+    assert str(cv.learning_curves(logs, bins=3)["frame_stack"].dtype) == "Int64"
 
 
 def test_robust_stats_of_nothing_is_an_empty_table():
-    out = ag.robust_stats(episodes().iloc[0:0], reps=10)
-    assert out.empty and list(out.columns) == ["condition", *ag.ROBUST_COLUMNS]
+    out = rb.robust_stats(episodes().iloc[0:0], reps=10)
+    assert out.empty and list(out.columns) == ["condition", *rb.ROBUST_COLUMNS]

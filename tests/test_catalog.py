@@ -55,7 +55,7 @@ def test_no_module_redefines_a_catalog_table():
     clashes = sorted(f"{path.relative_to(REPO)}: {name}" for path in PACKAGE.rglob("*.py")
                      if path.name != "catalog.py" for name in _module_level_names(path) & CATALOG_NAMES)
     snakefile = (REPO / "Snakefile").read_text()
-    clashes += [f"Snakefile: {name}" for name in CATALOG_NAMES if re.search(rf"^{name}\s*=", snakefile, re.M)]
+    clashes += [f"Snakefile: {name}" for name in CATALOG_NAMES if re.search(rf"^{name}\s*=", snakefile, re.MULTILINE)]
     assert not clashes, "defined again outside m3l/catalog.py:\n" + "\n".join(clashes)
 
 
@@ -84,7 +84,7 @@ def test_the_condition_codes_do_not_depend_on_the_display_order():
 def _snakefile_figure_inputs(namespace: dict):
     """The Snakefile's ``figure_inputs``, run on its own (the file is not plain Python)."""
     text = (REPO / "Snakefile").read_text()
-    source = re.search(r"^def figure_inputs\(.*?(?=^\S)", text, re.M | re.S).group(0)
+    source = re.search(r"^def figure_inputs\(.*?(?=^\S)", text, re.MULTILINE | re.DOTALL).group(0)
     exec(compile(source, "Snakefile", "exec"), namespace)  # noqa: S102 (our own file)
     return namespace["figure_inputs"]
 

@@ -6,6 +6,7 @@ import pandas as pd
 import pytest
 
 from m3l.tables import aggregate as ag
+from m3l.tables import robust as rb
 from m3l.tables import claims as cl
 from m3l.tables.claims import INCONCLUSIVE, NOT_SUPPORTED, SUPPORTED, Estimate
 
@@ -175,7 +176,7 @@ def test_claims_from_episode_rows_with_robust_intervals(tmp_path):
     level = {"m3l": 0.9, "vision_only": 0.2, "m3l_vision_policy": 0.6, "sequential": 0.5}
     df = pd.concat([eval_rows(t, m, s, float(np.clip(p + rng.normal(0, 0.04), 0, 1)))
                     for t in TASKS for m, p in level.items() for s in range(5)])
-    robust = ag.robust_stats(df, reps=200)
+    robust = rb.robust_stats(df, reps=200)
     claims = cl.check_claims(ag.summarize(df), robust)
     found = by_id(claims)
     assert found["a"].verdict == SUPPORTED and found["b"].verdict == SUPPORTED

@@ -117,6 +117,7 @@ def _train_log_identities(spec: Spec, results_root: str | Path) -> dict[Path, di
 def aggregate(spec: Spec, results_root: str | Path = "results") -> dict[str, Path]:
     """Write summary/robust/curves/auc CSVs of ``spec`` under results/<experiment>/."""
     from m3l.tables import aggregate as ag  # noqa: PLC0415
+    from m3l.tables import curves, robust  # noqa: PLC0415
 
     refuse_stale_runs(spec, results_root)
     rc, out_dir = spec.report, experiment_dir(spec, results_root)
@@ -124,10 +125,10 @@ def aggregate(spec: Spec, results_root: str | Path = "results") -> dict[str, Pat
     logs = ag.load_train_logs(_train_log_identities(spec, results_root))
     paths = {
         "summary.csv": ag.write_summary(ag.summarize(evals), spec.experiment, results_root),
-        "robust.csv": ag.write_robust(ag.robust_stats(evals, reps=rc.bootstrap_reps), spec.experiment,
-                                      results_root),
-        "curves.csv": ag._write_csv(ag.learning_curves(logs, rc.curve_bins), out_dir / "curves.csv"),
-        "auc.csv": ag._write_csv(ag.area_under_curve(logs), out_dir / "auc.csv"),
+        "robust.csv": robust.write_robust(robust.robust_stats(evals, reps=rc.bootstrap_reps),
+                                          spec.experiment, results_root),
+        "curves.csv": ag.write_csv(curves.learning_curves(logs, rc.curve_bins), out_dir / "curves.csv"),
+        "auc.csv": ag.write_csv(curves.area_under_curve(logs), out_dir / "auc.csv"),
     }
     return paths
 

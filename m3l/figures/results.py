@@ -1,4 +1,4 @@
-"""The paper's result figures (Figs. 5-7) drawn from tidy frames made by ``m3l.tables.aggregate``.
+"""The paper's result figures (Figs. 5-7) drawn from the tidy tables of :mod:`m3l.tables`.
 
 Each function takes a frame and returns a ``matplotlib.figure.Figure`` built without pyplot, so
 nothing leaks between figures in long scripts and no display is needed. Every figure draws

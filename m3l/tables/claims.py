@@ -28,7 +28,7 @@ import pandas as pd
 
 from m3l.atomic import atomic_write_text
 from m3l.catalog import MAIN_FRAME_STACK, TASKS
-from m3l.tables.aggregate import summarize_auc
+from m3l.tables.curves import summarize_auc
 
 SUPPORTED = "supported"
 NOT_SUPPORTED = "not supported"
