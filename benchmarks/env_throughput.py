@@ -23,6 +23,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 from _common import machine_line
 
+from m3l.catalog import TASKS
 from m3l.runs.measure import env_stepper, run_timed
 
 RELEASE = {"touch": 53.0, "vision_and_touch": 8.0, "reset_s": 2.1}
@@ -92,8 +93,7 @@ def bench_render(frames: int) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--task", nargs="+", default=["insertion", "door", "hand"],
-                        choices=["insertion", "door", "hand"])
+    parser.add_argument("--task", nargs="+", default=list(TASKS), choices=TASKS)
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--resets", type=int, default=50)
     parser.add_argument("--frames", type=int, default=100)

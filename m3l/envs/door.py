@@ -82,7 +82,7 @@ from robosuite.environments.manipulation.door import Door
 from robosuite.models.grippers import GRIPPER_MAPPING, Robotiq85Gripper
 from robosuite.utils.binding_utils import MjSim
 
-from m3l.catalog import CONDITIONS, STATE_TYPES
+from m3l.catalog import CONDITIONS, IMAGE_SIZE, STATE_TYPES
 from m3l.envs.common import (
     check_choice,
     observation_space,
@@ -334,7 +334,7 @@ class DoorEnv(gym.Env):
         state_type: str = "vision_and_touch",
         condition: str = "train",
         pad_resolution: int = 32,
-        render_size: int = 64,
+        render_size: int = IMAGE_SIZE,
         seed: int | None = None,
         randomize_yaw: bool = True,
         tactile_pads: bool = True,
@@ -364,7 +364,7 @@ class DoorEnv(gym.Env):
         )
 
         obs_space = observation_space(state_type, 6)
-        if uses_vision(state_type) and render_size != 64:
+        if uses_vision(state_type) and render_size != IMAGE_SIZE:
             obs_space["image"] = spaces.Box(0, 255, (render_size, render_size, 3), np.uint8)
         self.observation_space = obs_space
         self.action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
