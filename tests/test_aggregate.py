@@ -1,7 +1,6 @@
 """Statistics of m3l.tables (aggregate, robust, curves) on synthetic data whose answers are worked
 out by hand."""
 
-import json
 import math
 import warnings
 
@@ -232,13 +231,12 @@ def test_load_train_logs_finds_each_runs_identity(tmp_path):
     meta_run = tmp_path / "run_a"
     write_csv(log_file([0, 10], [0, 1]).drop(columns=["task", "method", "seed"])
               .assign(loss_mae=0.3), meta_run / "train_log.csv")
-    (meta_run / "run.json").write_text(json.dumps(
-        {"task": "door", "method": "sequential", "seed": 3, "frame_stack": 4, "lr": 1e-4}))
+    given = {"task": "door", "method": "sequential", "seed": 3, "frame_stack": 4}
     with_columns = write_csv(log_file([0, 10], [0, 0], seed=1), tmp_path / "b" / "train_log.csv")
     bare = write_csv(log_file([0, 10], [1, 1]).drop(columns=["seed"]), tmp_path / "c" / "log.csv")
 
-    df = ag.load_train_logs({meta_run: {}, with_columns: {}, bare: {"seed": 7}})
-    assert "loss_mae" not in df and "lr" not in df
+    df = ag.load_train_logs({meta_run: given, with_columns: {}, bare: {"seed": 7}})
+    assert "loss_mae" not in df
     assert "episode_return" not in df and "ep_return_mean" in df  # the curves' name for it
     runs = df.drop_duplicates(["task", "method", "seed"])
     assert runs[["task", "method", "seed"]].values.tolist() == [

@@ -15,7 +15,6 @@ error.
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -47,8 +46,6 @@ RUN_ID_COLUMNS: tuple[str, ...] = ("task", "method", "seed")
 TRAIN_LOG_COLUMNS: tuple[str, ...] = ("env_steps", "episode_return", "success_rate")
 # curves.csv and auc.csv, whose files exist too, call the training return ep_return_mean.
 CURVE_NAMES: dict[str, str] = {"episode_return": "ep_return_mean"}
-# Files in a run directory that may carry its identity (task, method, seed, frame_stack).
-RUN_META_FILES: tuple[str, ...] = ("run.json", "spec.json", "config.json")
 
 # ---------------------------------------------------------------------------------------------
 # loading
@@ -133,10 +130,10 @@ def load_train_logs(
 ) -> pd.DataFrame:
     """Stack ``train_log.csv`` files, tagging each row with the run it came from.
 
-    A run's identity (task, method, seed, optionally frame_stack/experiment) comes, in order of
-    precedence, from the mapping value when ``runs`` is a ``{path: identity}`` mapping, then from
-    a metadata file next to the log (``RUN_META_FILES``), then from columns already in the CSV.
-    Directory names are never parsed: they are hashes and layouts that may change.
+    A run's identity (task, method, seed, optionally frame_stack/experiment) comes from the
+    mapping value when ``runs`` is a ``{path: identity}`` mapping (the report passes the spec's),
+    else from columns already in the CSV. Directory names are never parsed: they are layouts that
+    may change.
     Loss columns are dropped; only ``TRAIN_LOG_COLUMNS`` are kept, under the curves' names
     (``CURVE_NAMES``).
     """
@@ -152,11 +149,11 @@ def load_train_logs(
 def _read_train_log(path: Path, explicit: dict) -> pd.DataFrame:
     df = _read_csv(path)
     require_columns(df, TRAIN_LOG_COLUMNS, path)
-    ident = {**_identity_from_columns(df, path), **_identity_from_meta(path.parent), **explicit}
+    ident = {**_identity_from_columns(df, path), **explicit}
     missing = [k for k in RUN_ID_COLUMNS if k not in ident]
     if missing:
-        raise ValueError(f"{path}: cannot tell the run's {', '.join(missing)}: give them in a "
-                         f"{'/'.join(RUN_META_FILES)} next to it, as columns, or in a mapping")
+        raise ValueError(f"{path}: cannot tell the run's {', '.join(missing)}: give them as "
+                         "columns or in a {path: identity} mapping")
     out = df[list(TRAIN_LOG_COLUMNS)].astype(float).rename(columns=CURVE_NAMES)
     for key in (*OPTIONAL_ID_COLUMNS, *RUN_ID_COLUMNS):
         if key in ident:
@@ -178,16 +175,6 @@ def _identity_from_columns(df: pd.DataFrame, path: Path) -> dict:
                 raise ValueError(f"{path}: column {key!r} holds several runs: {values[:5]}")
             ident[key] = values[0]
     return ident
-
-
-def _identity_from_meta(run_dir: Path) -> dict:
-    for name in RUN_META_FILES:
-        meta = run_dir / name
-        if meta.is_file():
-            with open(meta) as fh:
-                data = json.load(fh)
-            return {k: data[k] for k in (*RUN_ID_COLUMNS, *OPTIONAL_ID_COLUMNS) if k in data}
-    return {}
 
 
 def _as_files(paths, default_name: str) -> list[Path]:
