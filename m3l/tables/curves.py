@@ -44,7 +44,7 @@ def learning_curves(train_df: pd.DataFrame, bins: int | Sequence[float] = 100, *
     task (``bins`` points spanning all that task's runs, or explicit steps). A seed contributes
     only inside its own logged range: no extrapolation, so a shorter run lowers ``n_seeds`` at
     the tail instead of inventing data. Output columns: [experiment], task, method,
-    [frame_stack], metric, env_steps, mean, se, n_seeds.
+    [variant], [frame_stack], metric, env_steps, mean, se, n_seeds.
     """
     long = _long_curves(train_df, metrics)
     keys = _run_keys(train_df)
@@ -92,7 +92,7 @@ def area_under_curve(train_df: pd.DataFrame, *, metrics: Sequence[str] = ("succe
     means "60 % success on average during training"). Runs of one task are integrated over the
     same span, by default the steps every run of that task covers (latest start to earliest
     end), so a longer run is not credited for steps others never took. Output columns:
-    [experiment], task, method, [frame_stack], seed, metric, auc, step_lo, step_hi.
+    [experiment], task, method, [variant], [frame_stack], seed, metric, auc, step_lo, step_hi.
     """
     long = _long_curves(train_df, metrics)
     keys = _run_keys(train_df)
@@ -122,6 +122,6 @@ def _normalised_area(run: pd.DataFrame, lo: float, hi: float) -> dict:
 
 def summarize_auc(auc: pd.DataFrame) -> pd.DataFrame:
     """Mean +- s.e. over seeds of per-seed AUCs: columns [experiment], task, method,
-    [frame_stack], metric, n_seeds, auc_mean, auc_se."""
+    [variant], [frame_stack], metric, n_seeds, auc_mean, auc_se."""
     keys = [k for k in _run_keys(auc) if k != "seed"] + ["metric"]
     return mean_se_over_seeds(auc, keys, ["auc"])

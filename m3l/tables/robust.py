@@ -141,8 +141,8 @@ def robust_stats(eval_df: pd.DataFrame, *, reps: int = 2000, confidence: float =
 
     Probability of improvement compares ``reference`` with every other method, and each
     ``extra_pairs`` (method, baseline), pooling the tasks both methods have, per condition (and
-    experiment/frame_stack when present). Rows are long/tidy with columns
-    [experiment], condition, [frame_stack], then ``ROBUST_COLUMNS``; for "poi" rows ``task``
+    experiment/variant/frame_stack when present). Rows are long/tidy with columns
+    [experiment], [variant], condition, [frame_stack], then ``ROBUST_COLUMNS``; for "poi" rows ``task``
     lists the pooled tasks joined by "+" and ``n_seeds`` is the smallest seed count involved.
     ``seed`` fixes the bootstrap so robust.csv is reproducible.
     """
