@@ -45,6 +45,7 @@ if config.get("preload"):
 from m3l.catalog import RESULT_FIGURE_TABLES, TABLES
 from m3l.figures import report as rp
 from m3l.evaluation.evaluate import spec_eval_config
+from m3l.runs.rundir import RunDir
 from m3l.spec.load import load_spec
 
 
@@ -99,7 +100,7 @@ def figure_inputs(wildcards):
     frame_stack); the MAE figure reads its run; env figures depend on code only."""
     name = wildcards.name
     if name == "mae_reconstruction":
-        return [] if MAE_RUN is None else [str(MAE_RUN.run_dir(ROOT) / "done.json")]
+        return [] if MAE_RUN is None else [str(RunDir(MAE_RUN.run_dir(ROOT)).done)]
     exp = FS_EXP if name == "frame_stack" else MAIN
     return [f"{ROOT}/{exp}/{table}" for table in RESULT_FIGURE_TABLES.get(name, ())]
 
@@ -119,7 +120,7 @@ rule all:
 
 rule train:
     output:
-        f"{ROOT}/{{run}}/done.json",
+        f"{ROOT}/{{run}}/{RunDir.DONE}",
     params:
         config_hash=lambda w: RUNS[w.run][1].config_hash(),
         spec=lambda w: RUNS[w.run][0],
@@ -136,10 +137,10 @@ rule train:
 
 rule evaluate:
     input:
-        f"{ROOT}/{{run}}/done.json",
+        f"{ROOT}/{{run}}/{RunDir.DONE}",
     output:
-        f"{ROOT}/{{run}}/eval.csv",
-        f"{ROOT}/{{run}}/eval.json",
+        f"{ROOT}/{{run}}/{RunDir.EVAL_CSV}",
+        f"{ROOT}/{{run}}/{RunDir.EVAL_JSON}",
     params:
         config_hash=lambda w: RUNS[w.run][1].config_hash(),
         eval_hash=lambda w: RUNS[w.run][2],
@@ -157,7 +158,7 @@ rule evaluate:
 
 rule aggregate:
     input:
-        lambda w: [f"{ROOT}/{r}/eval.csv" for r in run_dirs(w.exp)],
+        lambda w: [f"{ROOT}/{r}/{RunDir.EVAL_CSV}" for r in run_dirs(w.exp)],
     output:
         [f"{ROOT}/{{exp}}/{name}" for name in TABLES],
     params:
@@ -203,14 +204,14 @@ rule figure:
 # videos/index.csv last; rerun when the run's config or the eval block changes.
 rule videos:
     input:
-        [f"{ROOT}/{r}/videos/index.csv" for r in run_dirs(MAIN)],
+        [f"{ROOT}/{r}/{RunDir.VIDEO_INDEX}" for r in run_dirs(MAIN)],
 
 
 rule video:
     input:
-        f"{ROOT}/{{run}}/done.json",
+        f"{ROOT}/{{run}}/{RunDir.DONE}",
     output:
-        f"{ROOT}/{{run}}/videos/index.csv",
+        f"{ROOT}/{{run}}/{RunDir.VIDEO_INDEX}",
     params:
         config_hash=lambda w: RUNS[w.run][1].config_hash(),
         eval_hash=lambda w: RUNS[w.run][2],

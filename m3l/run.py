@@ -55,12 +55,12 @@ from m3l.evaluation.evaluate import (
     spec_eval_config,
 )
 from m3l.runs.launch import RunLockedError, add_launcher_arguments, launch, run_lock
+from m3l.runs.rundir import RunDir
 from m3l.spec.load import add_spec_arguments, load_spec, select
 from m3l.spec.schema import RunConfig, Spec, SpecError
 from m3l.runs.train import (
     ConfigMismatchError,
     RunInterrupted,
-    is_done,
     prepare_run_dir,
     resume_step,
     train_run,
@@ -146,7 +146,7 @@ def _check_devices(spec: Spec, runs: list[RunConfig], args: argparse.Namespace) 
     """Raises DeviceError for a train or eval device this machine lacks (SLURM jobs check on their node)."""
     if args.stage != "eval" and args.launcher != "slurm":
         for cfg in runs:
-            if not is_done(cfg.run_dir(args.results_root)):
+            if not RunDir(cfg.run_dir(args.results_root)).is_done:
                 resolve_device(cfg.train.device, "train.device")
     if args.stage == "eval" or (args.stage == "all" and args.launcher != "slurm"):
         resolve_device(spec_eval_config(spec).device, "eval.device")
@@ -180,7 +180,7 @@ def _prepare_run_dirs(runs: list[RunConfig], args: argparse.Namespace) -> None:
         except ConfigMismatchError:
             if not args.archive_stale:
                 raise
-            stale = run_dir.with_name(f"{run_dir.name}.stale-{time.strftime('%Y%m%d-%H%M%S')}")
+            stale = RunDir(run_dir).archived(time.strftime("%Y%m%d-%H%M%S"))
             run_dir.rename(stale)
             print(f"{cfg.run_id}: config changed, old run moved to {stale}", file=sys.stderr)
 
@@ -189,7 +189,7 @@ def _train(spec: Spec, runs: list[RunConfig], args: argparse.Namespace) -> int:
     """Train the runs here, one after another: 0, 4 (another trainer holds a run) or 130 (Ctrl-C)."""
     for i, cfg in enumerate(runs, 1):
         run_dir = cfg.run_dir(args.results_root)
-        if is_done(run_dir):
+        if RunDir(run_dir).is_done:
             print(f"[{i}/{len(runs)}] {cfg.run_id}: done, skipped", file=sys.stderr)
             continue
         print(f"[{i}/{len(runs)}] {cfg.run_id} -> {run_dir}", file=sys.stderr)

@@ -54,14 +54,15 @@ import m3l
 from m3l.evaluation import video
 from m3l.atomic import atomic_write_json, atomic_write_text
 from m3l.runs.checkpoint import EXIT_UNUSABLE
+from m3l.runs.rundir import RunDir
 from m3l.spec.schema import EvalConfig, RunConfig, Spec, SpecError, config_hash
 from m3l.runs.device import DeviceError, resolve_device
 from m3l.catalog import get_task
-from m3l.evaluation.protocol import EVAL_PRECISION, EvalError, Played, Protocol, checkpoint_step
+from m3l.evaluation.protocol import EVAL_PRECISION, EvalError, Played, Protocol
 from m3l.evaluation.protocol import episode_seed  # noqa: F401  (imported from here by tests and callers)
 from m3l.spec.load import add_spec_arguments, load_spec, select
 
-EVAL_FILE, PROVENANCE_FILE = "eval.csv", "eval.json"
+EVAL_FILE, PROVENANCE_FILE = RunDir.EVAL_CSV, RunDir.EVAL_JSON
 COLUMNS = ["task", "method", "seed", "checkpoint_step", "condition", "episode", "return", "success",
            "length", "frame_stack", "deterministic", "episode_seed"]
 PACKAGES = ("m3l", "torch", "numpy", "mujoco", "gymnasium", "stable-baselines3", "robosuite",
@@ -156,7 +157,7 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
                       f"{np.mean([r['success'] for r in recent]):.2f}, return "
                       f"{np.mean([r['return'] for r in recent]):.3g} ({seconds:.1f}s)", file=log)
                 seconds = 0.0
-    used = [{"file": str(path.relative_to(run_dir)), "step": checkpoint_step(path), "sha256": sha256_file(path)}
+    used = [{"file": str(path.relative_to(run_dir)), "step": RunDir.step_of(path), "sha256": sha256_file(path)}
             for path in protocol.checkpoints]
     provenance = {
         "run_id": cfg.run_id, "task": cfg.task, "method": cfg.method, "seed": cfg.seed,
@@ -168,9 +169,9 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
         "host": platform.node(), "seconds": round(time.time() - started, 2),
         "finished_at": datetime.datetime.now(datetime.UTC).isoformat(),
     }
-    out = run_dir / EVAL_FILE
+    out = RunDir(run_dir).eval_csv
     atomic_write_text(out, csv_text(COLUMNS, rows))
-    atomic_write_json(run_dir / PROVENANCE_FILE, provenance)
+    atomic_write_json(RunDir(run_dir).eval_json, provenance)
     return out
 
 
@@ -202,8 +203,8 @@ def evaluate_spec(spec: Spec, runs: list[RunConfig], results_root: str | Path = 
 
 
 def _up_to_date(run_dir: Path, cfg: RunConfig, eval_cfg: EvalConfig) -> bool:
-    prov = run_dir / PROVENANCE_FILE
-    if not (prov.exists() and (run_dir / EVAL_FILE).exists()):
+    prov = RunDir(run_dir).eval_json
+    if not (prov.exists() and RunDir(run_dir).eval_csv.exists()):
         return False
     data = json.loads(prov.read_text())
     return data.get("config_hash") == cfg.config_hash() and data.get("eval_hash") == eval_cfg.config_hash()
@@ -222,21 +223,20 @@ def record_run_videos(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig,
     if episodes < 1:
         raise ValueError(f"videos need at least one episode, got {episodes}")
     run_dir, log = Path(run_dir), log or sys.stderr
-    out_dir = run_dir / video.VIDEO_DIR
     n_sensors = get_task(cfg.task).num_tactile
     rows: list[dict[str, Any]] = []
     with Protocol(cfg, run_dir, eval_cfg, log) as protocol:
         for played in protocol.play(episodes, frames=True):
             step, condition, k, ep = played.step, played.condition, played.index, played.episode
             title = f"{cfg.run_id}  step {step}  {condition} #{k}"
-            file = video.write_mp4(out_dir / f"step_{step}" / f"{condition}_ep{k}.mp4",
+            file = video.write_mp4(RunDir(run_dir).video(step, condition, k),
                                    video.episode_frames(ep, n_sensors, title))
             rows.append({"checkpoint_step": step, "condition": condition, "episode": k,
                          "episode_seed": played.seed, "return": ep.total, "success": ep.success,
                          "length": ep.length, "frames": len(ep.images), "file": str(file.relative_to(run_dir))})
             print(f"{cfg.run_id} step {step} {condition} #{k}: return {ep.total:.4g}, "
                   f"success {ep.success} -> {file}", file=log)
-    index = out_dir / video.INDEX_FILE
+    index = RunDir(run_dir).video_index
     atomic_write_text(index, csv_text(video.INDEX_COLUMNS, rows))
     return index
 

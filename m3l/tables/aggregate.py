@@ -25,6 +25,7 @@ import pandas as pd
 from m3l.atomic import atomic_write_text
 from m3l.catalog import CONDITIONS, TASKS
 from m3l.methods import METHODS  # its order is the methods' order in every table
+from m3l.runs.rundir import RunDir
 
 EVAL_COLUMNS: dict[str, str] = {
     "task": "str",
@@ -67,9 +68,9 @@ def load_eval(
     double-weighting a seed; runs of different variants are different runs.
     """
     if isinstance(paths, Mapping):
-        items = [(f, dict(ident)) for p, ident in paths.items() for f in _as_files([p], "eval.csv")]
+        items = [(f, dict(ident)) for p, ident in paths.items() for f in _as_files([p], RunDir.EVAL_CSV)]
     else:
-        items = [(f, {}) for f in _as_files(paths, "eval.csv")]
+        items = [(f, {}) for f in _as_files(paths, RunDir.EVAL_CSV)]
     frames = [_read_eval_file(f, ident) for f, ident in items]
     df = pd.concat(frames, ignore_index=True)
     df = _harmonise_optional_ids(df)
@@ -165,9 +166,9 @@ def load_train_logs(
     """
     if isinstance(runs, Mapping):
         items = [(f, dict(ident)) for p, ident in runs.items()
-                 for f in _as_files([p], "train_log.csv")]
+                 for f in _as_files([p], RunDir.TRAIN_LOG)]
     else:
-        items = [(f, {}) for f in _as_files(runs, "train_log.csv")]
+        items = [(f, {}) for f in _as_files(runs, RunDir.TRAIN_LOG)]
     frames = [_read_train_log(f, ident) for f, ident in items]
     return _harmonise_optional_ids(pd.concat(frames, ignore_index=True))
 
