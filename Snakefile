@@ -42,6 +42,7 @@ from pathlib import Path
 if config.get("preload"):
     runpy.run_path(config["preload"])
 
+from m3l.catalog import RESULT_FIGURE_TABLES, TABLES
 from m3l.figures import report as rp
 from m3l.evaluation.evaluate import spec_eval_config
 from m3l.runs.rundir import RunDir
@@ -62,7 +63,7 @@ ROOT = str(config.get("results_root", "results")).rstrip("/")
 LAUNCH = config.get("launcher", f"{sys.executable} -m")
 VIDEO_EPISODES = int(config.get("video_episodes", 1))
 SPEC = load_spec(SPEC_PATH)
-FIG_PARENT = str(config.get("figures_dir") or rp.report_config(SPEC).figures_dir).rstrip("/")
+FIG_PARENT = str(config.get("figures_dir") or SPEC.report.figures_dir).rstrip("/")
 FIG = str(rp.figures_dir(SPEC, FIG_PARENT))  # <parent>/<experiment>, as m3l.figures.report writes it
 MAIN = SPEC.experiment
 
@@ -91,20 +92,17 @@ def run_dirs(exp):
 
 
 def tables(exp):
-    return [f"{ROOT}/{exp}/{name}" for name in rp.TABLES]
+    return [f"{ROOT}/{exp}/{name}" for name in TABLES]
 
 
 def figure_inputs(wildcards):
+    """The tables of m3l.catalog.RESULT_FIGURE_TABLES (the frame-stack experiment's for
+    frame_stack); the MAE figure reads its run; env figures depend on code only."""
     name = wildcards.name
-    if name == "generalization":
-        return [f"{ROOT}/{MAIN}/summary.csv"]
-    if name in ("baselines", "learning_curves"):
-        return [f"{ROOT}/{MAIN}/curves.csv"]
-    if name == "frame_stack":
-        return [f"{ROOT}/{FS_EXP}/curves.csv"]
     if name == "mae_reconstruction":
         return [] if MAE_RUN is None else [str(RunDir(MAE_RUN.run_dir(ROOT)).done)]
-    return []  # env figures depend on code only
+    exp = FS_EXP if name == "frame_stack" else MAIN
+    return [f"{ROOT}/{exp}/{table}" for table in RESULT_FIGURE_TABLES.get(name, ())]
 
 
 wildcard_constraints:
@@ -162,10 +160,10 @@ rule aggregate:
     input:
         lambda w: [f"{ROOT}/{r}/{RunDir.EVAL_CSV}" for r in run_dirs(w.exp)],
     output:
-        [f"{ROOT}/{{exp}}/{name}" for name in rp.TABLES],
+        [f"{ROOT}/{{exp}}/{name}" for name in TABLES],
     params:
         spec=lambda w: SPECS[w.exp][0],
-        report_hash=lambda w: rp.report_config(SPECS[w.exp][1]).config_hash(),
+        report_hash=lambda w: SPECS[w.exp][1].report.config_hash(),
         launch=LAUNCH,
         root=ROOT,
     shell:
@@ -193,7 +191,7 @@ rule figure:
         f"{FIG}/{{name}}.pdf",
     params:
         spec=str(SPEC_PATH),
-        report_hash=rp.report_config(SPEC).config_hash(),
+        report_hash=SPEC.report.config_hash(),
         launch=LAUNCH,
         root=ROOT,
         fig=FIG_PARENT,

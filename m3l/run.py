@@ -57,7 +57,8 @@ from m3l.evaluation.evaluate import (
 from m3l.runs.launch import add_launcher_arguments, launch
 from m3l.runs.lock import RunLockedError, run_lock
 from m3l.runs.rundir import RunDir
-from m3l.spec.load import RunConfig, Spec, SpecError, add_spec_arguments, load_spec, select
+from m3l.spec.load import add_spec_arguments, load_spec, select
+from m3l.spec.schema import RunConfig, Spec, SpecError
 from m3l.runs.train import (
     ConfigMismatchError,
     RunInterrupted,

@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 import yaml
 
+from m3l.catalog import RESULT_FIGURES, TABLES
 from m3l.figures import report as rp
 from m3l.run import main as run_main
 from m3l.spec.load import load_spec
@@ -85,9 +86,9 @@ def test_report_writes_summary_robust_claims_and_figures(tree):
 
     claims = (root / "rep" / "claims.md").read_text()
     assert claims.startswith("# Claims") and "| a |" in claims and "| e |" in claims
-    for table in rp.TABLES:  # a variant-free spec's tables are what they were before variants
+    for table in TABLES:  # a variant-free spec's tables are what they were before variants
         assert "variant" not in pd.read_csv(root / "rep" / table).columns, table
-    for name in rp.RESULT_FIGURES:
+    for name in RESULT_FIGURES:
         assert is_pdf(figs / "rep" / f"{name}.pdf"), name  # <figures dir>/<experiment>/
     assert not list(figs.glob("*.pdf"))
 
@@ -114,7 +115,7 @@ def test_variants_differing_only_in_env_kwargs_are_reported_apart(tree):
     auc = pd.read_csv(root / "rep_kw" / "auc.csv")
     assert len(auc) == 2 and list(auc["seed"]) == [0, 0]
     assert "| a[high] |" in (root / "rep_kw" / "claims.md").read_text()
-    for name in rp.RESULT_FIGURES:
+    for name in RESULT_FIGURES:
         assert is_pdf(figs / "rep_kw" / f"{name}.pdf"), name
 
 

@@ -57,7 +57,7 @@ from m3l.runs.checkpoint import EXIT_UNUSABLE
 from m3l.runs.rundir import RunDir
 from m3l.spec.schema import EvalConfig, RunConfig, Spec, SpecError, config_hash
 from m3l.runs.device import DeviceError, resolve_device
-from m3l.envs.factory import get_task
+from m3l.catalog import get_task
 from m3l.evaluation.protocol import EVAL_PRECISION, EvalError, Played, Protocol
 from m3l.evaluation.protocol import episode_seed  # noqa: F401  (imported from here by tests and callers)
 from m3l.spec.load import add_spec_arguments, load_spec, select

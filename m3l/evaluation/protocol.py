@@ -18,12 +18,13 @@ from typing import Any, Self
 
 import numpy as np
 
+from m3l.catalog import CONDITION_SEED_CODES
 from m3l.envs.factory import make_env
 from m3l.evaluation.episode import Episode, play_episode
 from m3l.runs.checkpoint import CheckpointError, list_checkpoints, load_policy
 from m3l.runs.rundir import RunDir
 from m3l.runs.device import describe_device, resolve_device, startup_line
-from m3l.spec.schema import CONDITIONS, EvalConfig, RunConfig
+from m3l.spec.schema import EvalConfig, RunConfig
 
 EVAL_PRECISION = "fp32"  # the checkpoints' training precision may differ; the forward here is fp32
 
@@ -50,8 +51,9 @@ def select_checkpoints(run_id: str, run_dir: str | Path, n: int, require_done: b
 
 
 def episode_seed(base: int, run_seed: int, condition: str, episode: int) -> int:
-    """The reset seed of one evaluation episode; independent of method and checkpoint."""
-    return int(np.random.SeedSequence([base, run_seed, CONDITIONS.index(condition), episode])
+    """The reset seed of one evaluation episode; independent of method and checkpoint. The
+    condition enters as its pinned code, never as a position in a display tuple."""
+    return int(np.random.SeedSequence([base, run_seed, CONDITION_SEED_CODES[condition], episode])
                .generate_state(1)[0])
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 # m3l.envs before mujoco: it sets MUJOCO_GL, which mujoco reads when imported
 # (docs/pitfalls.md#headless-rendering)
+from m3l.atomic import atomic_save_figure
 from m3l.envs.hand import GOAL_QUAT, TACTILE_LAYOUT, HandRotateEnv
 
 # isort: split
@@ -120,7 +121,7 @@ def main() -> None:
     for name, fig in (("inhand_tactile.pdf", tactile_layout_figure()),
                       ("envs_hand.pdf", envs_figure(args.seed))):
         path = args.out / name
-        fig.savefig(path)
+        atomic_save_figure(fig, path)
         print(f"wrote {path}")
 
 

@@ -23,7 +23,7 @@ import matplotlib.pyplot as plt
 import mujoco
 import numpy as np
 
-from m3l.atomic import atomic_write_bytes
+from m3l.atomic import atomic_save_figure
 
 FIGURES = ("observations", "objects", "generalization_examples", "envs_insertion")
 
@@ -131,7 +131,7 @@ def envs_insertion(out: Path, pad_resolution: int) -> Path:
 def _save(fig: plt.Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    atomic_write_bytes(path, lambda f: fig.savefig(f, format="pdf", dpi=200))
+    atomic_save_figure(fig, path, format="pdf", dpi=200)
     plt.close(fig)
     return path
 

@@ -31,15 +31,15 @@ from pathlib import Path
 
 import pandas as pd
 
-from m3l.tables.aggregate import TASKS, summarize_auc
+from m3l.atomic import atomic_write_text
+from m3l.catalog import MAIN_FRAME_STACK, TASKS
+from m3l.tables.curves import summarize_auc
 
 SUPPORTED = "supported"
 NOT_SUPPORTED = "not supported"
 INCONCLUSIVE = "inconclusive"
 
 REPRESENTATION_METHODS: tuple[str, ...] = ("m3l", "m3l_vision_policy", "sequential", "vision_only")
-# The paper feeds 4 frames to every method outside the frame-stack ablation.
-MAIN_FRAME_STACK = 4
 # Differences this small are float noise (identical seeds give s.e. 0, not exactly 0 diff).
 TOLERANCE = 1e-9
 
@@ -343,7 +343,7 @@ def write_claims_md(claims: Sequence[Claim], path: str | os.PathLike) -> Path:
         lines.append("| " + " | ".join(_cell(x) for x in cells) + " |")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n")
+    atomic_write_text(path, "\n".join(lines) + "\n")
     return path
 
 
