@@ -44,7 +44,6 @@ if config.get("preload"):
 
 from m3l.catalog import RESULT_FIGURE_TABLES, TABLES
 from m3l.figures import report as rp
-from m3l.evaluation.evaluate import spec_eval_config
 from m3l.runs.rundir import RunDir
 from m3l.spec.load import load_spec
 
@@ -79,7 +78,7 @@ FS_EXP = list(SPECS)[-1]
 # run key "<experiment>/<task>/<method>/[<variant>/]seed<k>" -> (spec path, run config, eval hash)
 RUNS = {}
 for _exp, (_path, _spec) in SPECS.items():
-    _eval_hash = spec_eval_config(_spec).config_hash()
+    _eval_hash = _spec.eval.config_hash()
     for _cfg in _spec.runs():
         RUNS[os.path.relpath(_cfg.run_dir(ROOT), ROOT)] = (str(_path), _cfg, _eval_hash)
 

@@ -1,13 +1,17 @@
 """Atomic file writes: a reader, a resumed job or Snakemake never sees a half-written file.
 
 Write to a temp sibling, fsync, ``os.replace`` (atomic on POSIX), fsync the directory. Every
-artefact of the harness goes through here: checkpoints, logs, configs, tables and figures.
+file the harness writes whole goes through here: checkpoints, configs, eval rows, tables, claims,
+figures and videos. The training log is the exception by design: it grows by appended, fsynced
+rows (m3l.runs.train), and TensorBoard's event files are sb3's.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,20 +24,27 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def atomic_write_bytes(path: str | Path, write: Any) -> None:
-    """Run ``write(file)`` into a temp sibling of ``path`` and move it into place atomically."""
+@contextlib.contextmanager
+def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
+    """A temp sibling of ``path`` to write by name (for writers that want a file name, such as
+    ffmpeg); it is moved into place when the block ends without an error, and removed if not.
+    ``suffix`` keeps an extension that the writer reads the format from."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.{os.getpid()}")
+    tmp = path.with_name(f".{path.name}.tmp.{os.getpid()}{suffix}")
     try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
+        yield tmp
+        with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        tmp.unlink(missing_ok=True)
     _fsync_dir(path.parent)
+
+
+def atomic_write_bytes(path: str | Path, write: Any) -> None:
+    """Run ``write(file)`` into a temp sibling of ``path`` and move it into place atomically."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        write(f)
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:

@@ -52,7 +52,6 @@ from m3l.evaluation.evaluate import (
     INTERRUPTED,
     EvalError,
     evaluate_spec,
-    spec_eval_config,
 )
 from m3l.runs.launch import add_launcher_arguments, launch
 from m3l.runs.lock import RunLockedError, run_lock
@@ -150,7 +149,7 @@ def _check_devices(spec: Spec, runs: list[RunConfig], args: argparse.Namespace) 
             if not RunDir(cfg.run_dir(args.results_root)).is_done:
                 resolve_device(cfg.train.device, "train.device")
     if args.stage == "eval" or (args.stage == "all" and args.launcher != "slurm"):
-        resolve_device(spec_eval_config(spec).device, "eval.device")
+        resolve_device(spec.eval.device, "eval.device")
 
 
 def _cost_guard(runs: list[RunConfig], args: argparse.Namespace, local: Target,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from matplotlib.figure import Figure
 
-from m3l.atomic import atomic_save_figure, atomic_write_text
+from m3l.atomic import atomic_path, atomic_save_figure, atomic_write_text
 
 
 def _figure() -> Figure:
@@ -38,3 +38,19 @@ def test_a_failed_write_keeps_the_old_file_and_no_temp_file(tmp_path):
         atomic_save_figure(Broken(), path)
     assert path.read_text() == "old\n"
     assert [p.name for p in tmp_path.iterdir()] == ["claims.md"]
+
+
+def test_a_named_temp_file_lands_only_when_its_writer_finishes(tmp_path):
+    """Writers that need a file name (ffmpeg for the videos) write the temp path; a writer that
+    dies leaves the previous file and no temp file."""
+    path = tmp_path / "step_5" / "train_ep0.mp4"
+    path.parent.mkdir()
+    with atomic_path(path, suffix=".mp4") as tmp:
+        assert tmp.parent == path.parent and tmp.suffix == ".mp4" and tmp != path
+        tmp.write_bytes(b"first")
+    assert path.read_bytes() == b"first"
+    with pytest.raises(RuntimeError), atomic_path(path, suffix=".mp4") as tmp:
+        tmp.write_bytes(b"half")
+        raise RuntimeError("ffmpeg died")
+    assert path.read_bytes() == b"first"
+    assert [p.name for p in path.parent.iterdir()] == ["train_ep0.mp4"]

@@ -95,9 +95,9 @@ def test_evaluation_writes_one_row_per_episode_and_provenance(trained, capsys):
 def test_episodes_are_common_random_numbers(trained):
     _, spec, cfg, run_dir, _ = trained
     # Seeds depend on (base, run seed, condition, episode), never on method or checkpoint.
-    assert ev.episode_seed(1, 0, "test", 2) == ev.episode_seed(1, 0, "test", 2)
-    assert ev.episode_seed(1, 0, "test", 2) != ev.episode_seed(1, 0, "train", 2)
-    assert ev.episode_seed(1, 0, "test", 2) != ev.episode_seed(1, 1, "test", 2)
+    assert protocol.episode_seed(1, 0, "test", 2) == protocol.episode_seed(1, 0, "test", 2)
+    assert protocol.episode_seed(1, 0, "test", 2) != protocol.episode_seed(1, 0, "train", 2)
+    assert protocol.episode_seed(1, 0, "test", 2) != protocol.episode_seed(1, 1, "test", 2)
     # Deterministic evaluation of the same checkpoints is exactly repeatable.
     out = ev.evaluate_run(cfg, run_dir, ev.EvalConfig(checkpoints=1, episodes=2, conditions=["test"]))
     first = read_rows(out)

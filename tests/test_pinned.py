@@ -29,7 +29,8 @@ from m3l.runs.checkpoint import (
 )
 from m3l.catalog import CONDITION_SEED_CODES
 from m3l.spec.schema import config_hash
-from m3l.evaluation.evaluate import COLUMNS, EVAL_FILE, PROVENANCE_FILE, episode_seed, evaluate_run, spec_hash
+from m3l.evaluation.evaluate import COLUMNS, EVAL_FILE, PROVENANCE_FILE, evaluate_run, spec_hash
+from m3l.evaluation.protocol import episode_seed
 from m3l.spec.load import load_spec, parse_spec
 from m3l.runs.train import LOG_COLUMNS, RECORD_KEYS, derived_seed, train_run
 

@@ -59,7 +59,6 @@ from m3l.spec.schema import EvalConfig, RunConfig, Spec, SpecError, config_hash
 from m3l.runs.device import DeviceError, resolve_device
 from m3l.catalog import get_task
 from m3l.evaluation.protocol import EVAL_PRECISION, EvalError, Played, Protocol
-from m3l.evaluation.protocol import episode_seed  # noqa: F401  (imported from here by tests and callers)
 from m3l.spec.load import add_spec_arguments, load_spec, select
 
 EVAL_FILE, PROVENANCE_FILE = RunDir.EVAL_CSV, RunDir.EVAL_JSON
@@ -177,15 +176,11 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
 
 # --- a spec -----------------------------------------------------------------------------------------
 
-def spec_eval_config(spec: Spec) -> EvalConfig:
-    return getattr(spec, "eval", None) or EvalConfig()
-
-
 def evaluate_spec(spec: Spec, runs: list[RunConfig], results_root: str | Path = "results",
                   skip_existing: bool = False) -> list[Path]:
     """Evaluate ``runs`` (of ``spec``) one after another; every failure is collected and
     reported together at the end so that one missing run does not hide the others."""
-    eval_cfg, digest, written, errors = spec_eval_config(spec), spec_hash(spec), [], []
+    eval_cfg, digest, written, errors = spec.eval, spec_hash(spec), [], []
     resolve_device(eval_cfg.device, "eval.device")  # once, before any run is started
     for i, cfg in enumerate(runs, 1):
         run_dir = cfg.run_dir(results_root)
@@ -243,7 +238,7 @@ def record_run_videos(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig,
 
 def record_videos(spec: Spec, runs: list[RunConfig], results_root: str | Path, episodes: int) -> list[Path]:
     """:func:`record_run_videos` for each run; failures are collected, as in :func:`evaluate_spec`."""
-    eval_cfg, written, errors = spec_eval_config(spec), [], []
+    eval_cfg, written, errors = spec.eval, [], []
     resolve_device(eval_cfg.device, "eval.device")
     for i, cfg in enumerate(runs, 1):
         print(f"[{i}/{len(runs)}] videos of {cfg.run_id}", file=sys.stderr)

@@ -16,13 +16,13 @@ that the ``imageio-ffmpeg`` wheel ships: headless, nothing to install on the sys
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from m3l.atomic import atomic_path
 from m3l.evaluation.episode import Episode
 
 SCALE = 4  # 64x64 camera -> 256x256; 32x32 taxels -> 128x128
@@ -123,8 +123,7 @@ def write_mp4(path: str | Path, frames: Iterable[np.ndarray], fps: int = FPS) ->
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.{os.getpid()}.mp4")
-    try:
+    with atomic_path(path, suffix=".mp4") as tmp:
         writer = imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
                                     pixelformat="yuv420p", macro_block_size=16, ffmpeg_log_level="error")
         try:
@@ -132,9 +131,6 @@ def write_mp4(path: str | Path, frames: Iterable[np.ndarray], fps: int = FPS) ->
                 writer.append_data(frame)
         finally:
             writer.close()
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 

@@ -192,10 +192,6 @@ def slurm_log_folder(spec: Spec, args: argparse.Namespace) -> Path:
     return Path(root).absolute()
 
 
-def _slurm_of(spec: Spec) -> SlurmConfig:
-    return getattr(spec, "slurm", None) or SlurmConfig()
-
-
 def launch(runs: list[RunConfig], spec: Spec, args: argparse.Namespace,
            slurm: SlurmConfig | None = None) -> int:
     """Submit ``runs`` (already filtered and checked against their run dirs) as SLURM jobs.
@@ -207,9 +203,8 @@ def launch(runs: list[RunConfig], spec: Spec, args: argparse.Namespace,
     import submitit
 
 
-    slurm = slurm or _slurm_of(spec)
-    logging = getattr(spec, "logging", None)  # the logging: block travels with each job
-    sinks = logging.model_dump(mode="json") if logging is not None else None
+    slurm = slurm or spec.slurm
+    sinks = spec.logging.model_dump(mode="json")  # the logging: block travels with each job
     if shutil.which("sbatch") is None:
         print("error: --launcher slurm needs SLURM's sbatch on PATH (run on the cluster's login node)",
               file=sys.stderr)

@@ -10,6 +10,9 @@ from :mod:`m3l.catalog`, so loading a spec imports neither gymnasium nor sb3.
 Only ``train``/``model``/``env`` enter a run's resolved :class:`RunConfig` (what a run directory
 is bound to); ``eval``/``slurm``/``report``/``logging`` never do, so editing them never
 invalidates a run.
+
+It is one module because it is the one page that documents a spec file: every block a user may
+write, with its defaults and limits, side by side in the order a spec lists them.
 """
 
 from __future__ import annotations
