@@ -26,8 +26,8 @@ from _common import RELEASE, machine_line
 from stable_baselines3.common.logger import configure
 
 from m3l.runs.measure import rollout_forward_times
-from m3l.spec.load import parse_spec
 from m3l.runs.train import build_model, make_training_env
+from m3l.spec.load import parse_spec
 
 PATHS = {"fp32": ("none", False), "bf16": ("bf16", False), "compile": ("none", True),
          "compile+bf16": ("bf16", True)}

@@ -45,11 +45,10 @@ from typing import Any
 
 import torch as th
 
+from m3l.envs.factory import make_env
 from m3l.runs import calibration as cal_mod
 from m3l.runs.calibration import Calibration, CalibrationError, Entry
-from m3l.spec.schema import RunConfig
 from m3l.runs.device import DeviceError, resolve_device
-from m3l.envs.factory import make_env
 from m3l.runs.measure import (
     PeakMemory,
     env_stepper,
@@ -63,9 +62,9 @@ from m3l.runs.measure import (
     timer_for,
     vec_env_stepper,
 )
-from m3l.spec.load import add_spec_arguments, load_spec, select
-from m3l.spec.schema import SpecError
 from m3l.runs.train import make_training_env
+from m3l.spec.load import add_spec_arguments, load_spec, select
+from m3l.spec.schema import RunConfig, SpecError
 
 DEFAULT_SECONDS = 5.0
 KINDS = ("python_start", "env", "scaling", "update", "inference")

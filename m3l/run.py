@@ -31,6 +31,13 @@ import sys
 import time
 from pathlib import Path
 
+from m3l.evaluation.evaluate import (
+    EXIT_EVAL,
+    EXIT_INTERRUPTED,
+    INTERRUPTED,
+    EvalError,
+    evaluate_spec,
+)
 from m3l.runs.calibration import CalibrationError
 from m3l.runs.cost import (
     EXIT_COST,
@@ -44,20 +51,11 @@ from m3l.runs.cost import (
     parse_overrides,
     slurm_target,
 )
-from m3l.runs.state import run_state
 from m3l.runs.device import DeviceError, resolve_device
-from m3l.evaluation.evaluate import (
-    EXIT_EVAL,
-    EXIT_INTERRUPTED,
-    INTERRUPTED,
-    EvalError,
-    evaluate_spec,
-)
 from m3l.runs.launch import add_launcher_arguments, launch
 from m3l.runs.lock import RunLockedError, run_lock
 from m3l.runs.rundir import RunDir
-from m3l.spec.load import add_spec_arguments, load_spec, select
-from m3l.spec.schema import RunConfig, Spec, SpecError
+from m3l.runs.state import run_state
 from m3l.runs.train import (
     ConfigMismatchError,
     RunInterrupted,
@@ -65,6 +63,8 @@ from m3l.runs.train import (
     resume_step,
     train_run,
 )
+from m3l.spec.load import add_spec_arguments, load_spec, select
+from m3l.spec.schema import RunConfig, Spec, SpecError
 
 
 def build_parser() -> argparse.ArgumentParser:

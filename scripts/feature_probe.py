@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from m3l.runs.checkpoint import list_checkpoints, load_policy
-from m3l.envs.factory import make_env
 from m3l.envs.door_oracle import DoorOracle
+from m3l.envs.factory import make_env
 from m3l.envs.insertion_oracle import InsertionOracle
+from m3l.runs.checkpoint import list_checkpoints, load_policy
 
 # The state each task's probe regresses on, read from the step's public info.
 STATE_OF = {

@@ -21,12 +21,11 @@ import yaml
 from conftest import TINY_MODEL
 
 from m3l import calibrate
-from m3l.runs import cost
-from m3l.runs import launch
+from m3l.run import main as run_main
 from m3l.runs import calibration as cal_mod
+from m3l.runs import cost, launch
 from m3l.runs.calibration import Calibration, Entry
 from m3l.runs.measure import CudaTimer, PeakMemory, WallTimer, run_timed, timer_for
-from m3l.run import main as run_main
 from m3l.spec.load import load_spec, parse_spec
 from m3l.spec.schema import ModelConfig, SlurmConfig
 

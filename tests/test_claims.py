@@ -6,8 +6,8 @@ import pandas as pd
 import pytest
 
 from m3l.tables import aggregate as ag
-from m3l.tables import robust as rb
 from m3l.tables import claims as cl
+from m3l.tables import robust as rb
 from m3l.tables.claims import INCONCLUSIVE, NOT_SUPPORTED, SUPPORTED, Estimate
 
 TASKS = ("insertion", "door", "hand")

@@ -12,8 +12,8 @@ import yaml
 from m3l.evaluation import evaluate as ev
 from m3l.evaluation import protocol
 from m3l.run import main as run_main
-from m3l.spec.load import load_spec
 from m3l.runs.train import train_run
+from m3l.spec.load import load_spec
 
 TINY_TRAIN = dict(n_envs=2, rollout=32, batch_size=16, n_epochs=1, total_steps=64, checkpoint_every=32,
                   torch_threads=1)

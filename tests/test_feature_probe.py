@@ -10,8 +10,8 @@ from conftest import load_script
 from test_train import write_spec
 
 from m3l.runs.checkpoint import list_checkpoints
-from m3l.spec.load import parse_spec
 from m3l.runs.train import train_run
+from m3l.spec.load import parse_spec
 
 
 def test_probe_reports_every_checkpoint_end(tmp_path, capsys):

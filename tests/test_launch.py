@@ -19,12 +19,11 @@ import pytest
 import submitit
 from conftest import TINY_MODEL
 
-from m3l.runs import cost
-from m3l.runs import launch
+from m3l.runs import cost, launch
 from m3l.runs.launch import TrainJob, parse_extra_flags, submitit_parameters
 from m3l.runs.lock import RunLockedError, run_lock
-from m3l.spec.schema import SlurmConfig
 from m3l.spec.load import parse_spec
+from m3l.spec.schema import SlurmConfig
 
 ENV = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent), "OMP_NUM_THREADS": "1"}
 

@@ -19,14 +19,14 @@ import numpy as np
 import pytest
 import torch
 
-from m3l.runs.checkpoint import list_checkpoints, load_policy
 from m3l.envs.factory import make_env
 from m3l.envs.insertion import InsertionEnv
 from m3l.envs.insertion_oracle import InsertionOracle
 from m3l.models.encoder import IMAGE_PATCH, TACTILE_PATCH, MultimodalEncoder, patchify
 from m3l.models.mae import MAE
-from m3l.spec.load import parse_spec
+from m3l.runs.checkpoint import list_checkpoints, load_policy
 from m3l.runs.train import build_model, make_training_env, train_run
+from m3l.spec.load import parse_spec
 
 # --- 1. PPO + MAE learns a real task ---------------------------------------------------------------
 #

@@ -18,6 +18,9 @@ import torch
 import yaml
 from conftest import TINY_MODEL
 
+from m3l.catalog import CONDITION_SEED_CODES
+from m3l.evaluation.evaluate import COLUMNS, EVAL_FILE, PROVENANCE_FILE, evaluate_run, spec_hash
+from m3l.evaluation.protocol import episode_seed
 from m3l.runs.checkpoint import (
     FORMAT,
     LEGACY_FORMAT,
@@ -27,12 +30,9 @@ from m3l.runs.checkpoint import (
     list_checkpoints,
     load_checkpoint,
 )
-from m3l.catalog import CONDITION_SEED_CODES
-from m3l.spec.schema import config_hash
-from m3l.evaluation.evaluate import COLUMNS, EVAL_FILE, PROVENANCE_FILE, evaluate_run, spec_hash
-from m3l.evaluation.protocol import episode_seed
-from m3l.spec.load import load_spec, parse_spec
 from m3l.runs.train import LOG_COLUMNS, RECORD_KEYS, derived_seed, train_run
+from m3l.spec.load import load_spec, parse_spec
+from m3l.spec.schema import config_hash
 
 EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
 

@@ -9,10 +9,10 @@ import pytest
 import yaml
 from conftest import TINY_MODEL
 
-from m3l.runs import cost
-from m3l.runs.state import RunState
 from m3l.figures import report as rp
 from m3l.run import main as run_main
+from m3l.runs import cost
+from m3l.runs.state import RunState
 from m3l.spec.load import parse_spec
 from m3l.spec.schema import SlurmConfig
 

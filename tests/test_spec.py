@@ -162,9 +162,9 @@ def test_every_command_takes_overrides_and_every_flag_has_help(tmp_path, capsys,
     """run --dry-run, evaluate and report read overrides the same way, and errors exit 2."""
     import argparse
 
+    from m3l import run
     from m3l.evaluation import evaluate
     from m3l.figures import report
-    from m3l import run
 
     spec = _spec_file(tmp_path)
     assert run.main([str(spec), "--dry-run", "train.total_steps=4096", "seeds=[5]",

@@ -13,11 +13,11 @@ import pytest
 import yaml
 from conftest import TINY_MODEL
 
-from m3l.runs.checkpoint import list_checkpoints
 from m3l.run import main as run_main
+from m3l.runs.checkpoint import list_checkpoints
+from m3l.runs.train import train_run
 from m3l.spec.load import parse_spec
 from m3l.spec.schema import SpecError
-from m3l.runs.train import train_run
 
 HERE = Path(__file__).parent
 

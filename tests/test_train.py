@@ -18,11 +18,11 @@ import torch
 import yaml
 from conftest import TINY_MODEL
 
-from m3l.runs.checkpoint import list_checkpoints, load_checkpoint, load_policy
 from m3l.envs.factory import make_env
 from m3l.run import main as run_main
-from m3l.spec.load import parse_spec
+from m3l.runs.checkpoint import list_checkpoints, load_checkpoint, load_policy
 from m3l.runs.train import ConfigMismatchError, TrainingInterrupted, train_run
+from m3l.spec.load import parse_spec
 
 HERE = Path(__file__).parent
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(HERE.parent)}

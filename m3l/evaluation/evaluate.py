@@ -51,15 +51,15 @@ from typing import Any
 import numpy as np
 
 import m3l
-from m3l.evaluation import video
 from m3l.atomic import atomic_write_json, atomic_write_text
-from m3l.runs.checkpoint import EXIT_UNUSABLE
-from m3l.runs.rundir import RunDir
-from m3l.spec.schema import EvalConfig, RunConfig, Spec, SpecError, config_hash
-from m3l.runs.device import DeviceError, resolve_device
 from m3l.catalog import get_task
+from m3l.evaluation import video
 from m3l.evaluation.protocol import EVAL_PRECISION, EvalError, Played, Protocol
+from m3l.runs.checkpoint import EXIT_UNUSABLE
+from m3l.runs.device import DeviceError, resolve_device
+from m3l.runs.rundir import RunDir
 from m3l.spec.load import add_spec_arguments, load_spec, select
+from m3l.spec.schema import EvalConfig, RunConfig, Spec, SpecError, config_hash
 
 EVAL_FILE, PROVENANCE_FILE = RunDir.EVAL_CSV, RunDir.EVAL_JSON
 COLUMNS = ["task", "method", "seed", "checkpoint_step", "condition", "episode", "return", "success",

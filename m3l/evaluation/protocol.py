@@ -22,8 +22,8 @@ from m3l.catalog import CONDITION_SEED_CODES
 from m3l.envs.factory import make_env
 from m3l.evaluation.episode import Episode, play_episode
 from m3l.runs.checkpoint import CheckpointError, list_checkpoints, load_policy
-from m3l.runs.rundir import RunDir
 from m3l.runs.device import describe_device, resolve_device, startup_line
+from m3l.runs.rundir import RunDir
 from m3l.spec.schema import EvalConfig, RunConfig
 
 EVAL_PRECISION = "fp32"  # the checkpoints' training precision may differ; the forward here is fp32

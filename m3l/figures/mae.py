@@ -131,8 +131,8 @@ def _cmap():
 
 def mae_reconstruction(checkpoint: str | Path, out: str | Path, samples: int = 4, seed: int = 0) -> Path:
     """Load ``checkpoint``, roll its policy out, reconstruct, save the PDF; returns its path."""
-    from m3l.runs.checkpoint import load_policy  # noqa: PLC0415
     from m3l.figures.results import save_pdf  # noqa: PLC0415
+    from m3l.runs.checkpoint import load_policy  # noqa: PLC0415
 
     policy, cfg = load_policy(checkpoint)
     frames = collect_observations(policy, cfg, samples, seed=seed)

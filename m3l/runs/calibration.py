@@ -32,10 +32,10 @@ from pathlib import Path
 from typing import Any
 
 from m3l.atomic import atomic_write_json
-from m3l.spec.schema import RunConfig
 from m3l.catalog import get_task
 from m3l.envs.factory import env_kwargs
 from m3l.methods import get_method
+from m3l.spec.schema import RunConfig
 
 FORMAT = 1
 DEFAULT_DIR = Path("calibration")

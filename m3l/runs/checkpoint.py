@@ -41,12 +41,12 @@ import torch
 from gymnasium import spaces
 
 from m3l.atomic import atomic_write_bytes
-from m3l.spec.schema import RunConfig, resolve_stored
-from m3l.spec.schema import config_hash as compute_hash
 from m3l.methods import get_method
 from m3l.models.network import NetworkConfig
 from m3l.models.policy import M3LPolicy
 from m3l.runs.rundir import STEP_RE, RunDir
+from m3l.spec.schema import RunConfig, resolve_stored
+from m3l.spec.schema import config_hash as compute_hash
 
 if TYPE_CHECKING:
     from stable_baselines3.common.vec_env import VecNormalize

@@ -45,11 +45,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from m3l.methods import get_method
 from m3l.runs import calibration as cal_mod
 from m3l.runs.calibration import Calibration, Entry
-from m3l.spec.schema import ModelConfig, RunConfig, SlurmConfig, cpus_for
-from m3l.methods import get_method
 from m3l.runs.state import RunState
+from m3l.spec.schema import ModelConfig, RunConfig, SlurmConfig, cpus_for
 
 
 @dataclass(frozen=True)

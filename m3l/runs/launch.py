@@ -37,11 +37,11 @@ from typing import Any
 
 from m3l.runs import cost
 from m3l.runs.lock import run_lock, slurm_job_id
-from m3l.runs.state import run_state
 from m3l.runs.preemption import StopRequest
 from m3l.runs.rundir import RunDir
-from m3l.spec.schema import LoggingConfig, RunConfig, SlurmConfig, Spec, cpus_for
+from m3l.runs.state import run_state
 from m3l.runs.train import TrainingInterrupted, train_run
+from m3l.spec.schema import LoggingConfig, RunConfig, SlurmConfig, Spec, cpus_for
 
 
 def parse_extra_flags(flags: Sequence[str]) -> dict[str, Any]:

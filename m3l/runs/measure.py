@@ -39,11 +39,11 @@ from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from m3l.algo import PPOMAE, CompactDictRolloutBuffer
-from m3l.spec.schema import RunConfig
 from m3l.catalog import get_task
 from m3l.envs.common import observation_space
 from m3l.methods import get_method
 from m3l.runs.train import build_model
+from m3l.spec.schema import RunConfig
 
 # --- timers ----------------------------------------------------------------------------------------
 

@@ -39,18 +39,23 @@ from tqdm.auto import tqdm
 
 from m3l.algo import PPOMAE, CompactDictRolloutBuffer
 from m3l.atomic import atomic_write_json, atomic_write_text
-from m3l.runs.checkpoint import capture, latest_valid_checkpoint, policy_kwargs, restore, save_checkpoint
-from m3l.runs.rundir import RunDir
-from m3l.spec.schema import resolve_stored
-from m3l.runs.device import describe_device, resolve_device, startup_line
-from m3l.runs.progress import StepProgress, report, say
-from m3l.runs.workers import close_envs, sigint_blocked
 from m3l.envs.factory import make_vec_env
 from m3l.methods import get_method
 from m3l.models.policy import M3LPolicy
-from m3l.spec.load import diff_configs
-from m3l.spec.schema import LoggingConfig, RunConfig
+from m3l.runs.checkpoint import (
+    capture,
+    latest_valid_checkpoint,
+    policy_kwargs,
+    restore,
+    save_checkpoint,
+)
+from m3l.runs.device import describe_device, resolve_device, startup_line
+from m3l.runs.progress import StepProgress, report, say
+from m3l.runs.rundir import RunDir
 from m3l.runs.tracking import log_iteration, make_logger
+from m3l.runs.workers import close_envs, sigint_blocked
+from m3l.spec.load import diff_configs
+from m3l.spec.schema import LoggingConfig, RunConfig, resolve_stored
 
 # train_log.csv's columns, by group; their order is the file's (old logs are read by it)
 PROGRESS_COLUMNS = ["env_steps", "iteration"]
