@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 import seaborn as sns
 from matplotlib.figure import Figure
+from matplotlib.ticker import EngFormatter
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
@@ -222,6 +223,7 @@ def _draw_curves(ax, data: pd.DataFrame, hue: str, order: Sequence, colours: dic
         ax.fill_between(curve["env_steps"].to_numpy(float), mean - se, mean + se,
                         color=colours[key], alpha=0.2, linewidth=0)
     ax.set_xlabel("Environment steps")
+    ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 20k, 3M: full numbers collide at panel width
     ax.set_ylabel("")
 
 
