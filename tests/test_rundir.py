@@ -72,3 +72,31 @@ def test_is_done_is_the_presence_of_done_json(tmp_path):
     assert not run.is_done
     run.done.write_text("{}")
     assert run.is_done
+
+
+def test_no_stage_spells_a_run_file_name_itself():
+    """Every stage reaches a run's files through RunDir, so renaming one changes one line. A string
+    constant equal to a layout name (or a path through one) anywhere in m3l/ but rundir.py, other
+    than prose (docstrings, messages) or a JSON key, is a second copy of the layout."""
+    import ast  # noqa: PLC0415
+    from pathlib import Path  # noqa: PLC0415
+
+    names = {RunDir.CONFIG, RunDir.TRAIN_LOG, RunDir.DONE, RunDir.EVAL_CSV, RunDir.EVAL_JSON,
+             RunDir.CHECKPOINTS, RunDir.VIDEOS, RunDir.VIDEO_INDEX, RunDir.LOCK, RunDir.WANDB_ID}
+    package = Path(__file__).resolve().parents[1] / "m3l"
+    found = []
+    for path in sorted(package.rglob("*.py")):
+        if path.name == "rundir.py":
+            continue
+        tree = ast.parse(path.read_text())
+        skip = {id(node.body[0].value) for node in ast.walk(tree)
+                if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
+                and node.body and isinstance(node.body[0], ast.Expr)}
+        skip |= {id(key) for node in ast.walk(tree) if isinstance(node, ast.Dict) for key in node.keys if key}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in skip:
+                if " " in node.value:  # prose: a help text or a message naming a file
+                    continue
+                if node.value in names or set(node.value.split("/")) & names:
+                    found.append(f"{path.relative_to(package.parent)}:{node.lineno} {node.value!r}")
+    assert not found, "run-directory names spelled outside m3l/runs/rundir.py:\n" + "\n".join(found)
