@@ -26,7 +26,8 @@ class Episode:
 
     @property
     def total(self) -> float:
-        """The return, summed step by step from 0.0 (eval.csv's values depend on the order)."""
+        """The return, summed step by step from 0.0: eval.csv's values depend on the order, and
+        the builtin ``sum`` compensates rounding from Python 3.12 on, which would change them."""
         total = 0.0
         for reward in self.rewards:
             total += reward

@@ -141,7 +141,7 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
                  spec_digest: str | None = None, log: Any = None) -> Path:
     """Evaluate one run into ``run_dir/eval.csv`` (+ ``eval.json``); returns the csv path."""
     eval_cfg, log = eval_cfg or EvalConfig(), log or sys.stderr  # stderr as it is now (capture, redirect)
-    run_dir = Path(run_dir)
+    run_dir = RunDir(run_dir)
     protocol = Protocol(cfg, run_dir, eval_cfg, log)
     started = time.time()
     rows: list[dict[str, Any]] = []
@@ -156,7 +156,7 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
                       f"{np.mean([r['success'] for r in recent]):.2f}, return "
                       f"{np.mean([r['return'] for r in recent]):.3g} ({seconds:.1f}s)", file=log)
                 seconds = 0.0
-    used = [{"file": str(path.relative_to(run_dir)), "step": RunDir.step_of(path), "sha256": sha256_file(path)}
+    used = [{"file": str(path.relative_to(run_dir.path)), "step": RunDir.step_of(path), "sha256": sha256_file(path)}
             for path in protocol.checkpoints]
     provenance = {
         "run_id": cfg.run_id, "task": cfg.task, "method": cfg.method, "seed": cfg.seed,
@@ -168,10 +168,9 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
         "host": platform.node(), "seconds": round(time.time() - started, 2),
         "finished_at": datetime.datetime.now(datetime.UTC).isoformat(),
     }
-    out = RunDir(run_dir).eval_csv
-    atomic_write_text(out, csv_text(COLUMNS, rows))
-    atomic_write_json(RunDir(run_dir).eval_json, provenance)
-    return out
+    atomic_write_text(run_dir.eval_csv, csv_text(COLUMNS, rows))
+    atomic_write_json(run_dir.eval_json, provenance)
+    return run_dir.eval_csv
 
 
 # --- a spec -----------------------------------------------------------------------------------------
@@ -198,8 +197,9 @@ def evaluate_spec(spec: Spec, runs: list[RunConfig], results_root: str | Path = 
 
 
 def _up_to_date(run_dir: Path, cfg: RunConfig, eval_cfg: EvalConfig) -> bool:
-    prov = RunDir(run_dir).eval_json
-    if not (prov.exists() and RunDir(run_dir).eval_csv.exists()):
+    run = RunDir(run_dir)
+    prov = run.eval_json
+    if not (prov.exists() and run.eval_csv.exists()):
         return False
     data = json.loads(prov.read_text())
     return data.get("config_hash") == cfg.config_hash() and data.get("eval_hash") == eval_cfg.config_hash()
@@ -217,23 +217,22 @@ def record_run_videos(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig,
     """
     if episodes < 1:
         raise ValueError(f"videos need at least one episode, got {episodes}")
-    run_dir, log = Path(run_dir), log or sys.stderr
+    run_dir, log = RunDir(run_dir), log or sys.stderr
     n_sensors = get_task(cfg.task).num_tactile
     rows: list[dict[str, Any]] = []
     with Protocol(cfg, run_dir, eval_cfg, log) as protocol:
         for played in protocol.play(episodes, frames=True):
             step, condition, k, ep = played.step, played.condition, played.index, played.episode
             title = f"{cfg.run_id}  step {step}  {condition} #{k}"
-            file = video.write_mp4(RunDir(run_dir).video(step, condition, k),
+            file = video.write_mp4(run_dir.video(step, condition, k),
                                    video.episode_frames(ep, n_sensors, title))
             rows.append({"checkpoint_step": step, "condition": condition, "episode": k,
                          "episode_seed": played.seed, "return": ep.total, "success": ep.success,
-                         "length": ep.length, "frames": len(ep.images), "file": str(file.relative_to(run_dir))})
+                         "length": ep.length, "frames": len(ep.images), "file": str(file.relative_to(run_dir.path))})
             print(f"{cfg.run_id} step {step} {condition} #{k}: return {ep.total:.4g}, "
                   f"success {ep.success} -> {file}", file=log)
-    index = RunDir(run_dir).video_index
-    atomic_write_text(index, csv_text(video.INDEX_COLUMNS, rows))
-    return index
+    atomic_write_text(run_dir.video_index, csv_text(video.INDEX_COLUMNS, rows))
+    return run_dir.video_index
 
 
 def record_videos(spec: Spec, runs: list[RunConfig], results_root: str | Path, episodes: int) -> list[Path]:

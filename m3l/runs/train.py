@@ -155,7 +155,6 @@ def prepare_run_dir(cfg: RunConfig, run_dir: str | os.PathLike[str]) -> Path:
     run = RunDir(run_dir)
     run_dir = run.path
     run_dir.mkdir(parents=True, exist_ok=True)
-    current = {**cfg.to_dict(), "config_hash": cfg.config_hash()}
     if run.config.exists():
         differing = stored_config_differences(cfg, run_dir)
         if differing:
@@ -164,7 +163,8 @@ def prepare_run_dir(cfg: RunConfig, run_dir: str | os.PathLike[str]) -> Path:
                 "Use another experiment name or results root, or delete the directory."
             )
     else:
-        atomic_write_text(run.config, yaml.safe_dump(current, sort_keys=False))
+        bound = {**cfg.to_dict(), "config_hash": cfg.config_hash()}
+        atomic_write_text(run.config, yaml.safe_dump(bound, sort_keys=False))
     for stale in run.partial_writes():
         stale.unlink(missing_ok=True)  # left by a kill during a checkpoint write
     return run_dir
