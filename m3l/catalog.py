@@ -87,8 +87,9 @@ MAIN_FRAME_STACK = 4
 
 # --- tables and figures -----------------------------------------------------------------------------
 
-TABLES: tuple[str, ...] = ("summary.csv", "robust.csv", "curves.csv", "auc.csv")
-"""The tidy tables the aggregate stage writes under results/<experiment>/."""
+TABLES: tuple[str, ...] = ("summary.csv", "robust.csv", "curves.csv", "auc.csv", "look.csv")
+"""The tidy tables the aggregate stage writes under results/<experiment>/ (look.csv: the look
+diagnostics of every evaluated checkpoint, m3l.tables.look)."""
 
 RESULT_FIGURE_TABLES: dict[str, tuple[str, ...]] = {
     "learning_curves": ("curves.csv",),
@@ -96,6 +97,7 @@ RESULT_FIGURE_TABLES: dict[str, tuple[str, ...]] = {
     "baselines": ("curves.csv",),
     "frame_stack": ("curves.csv",),  # the frame-stack experiment's, when the spec names one
     "mae_reconstruction": (),  # a checkpoint of one run, no table
+    "look": ("look.csv",),  # does the policy look? over training, per method
 }
 """Each result figure -> the tables it is drawn from (the Snakefile's inputs of its rule)."""
 
@@ -112,3 +114,33 @@ ENV_FIGURE_TASKS: dict[str, tuple[str, ...] | None] = {
 Env figures read no table: they depend on code only."""
 
 ENV_FIGURE_NAMES: tuple[str, ...] = tuple(ENV_FIGURE_TASKS)
+
+# --- the true state a linear probe reads from the policy's features ------------------------------
+
+
+@dataclass(frozen=True)
+class ProbeTarget:
+    """A task's true state, read from an env step's (or reset's) public ``info``: what the
+    evaluation's linear probe (m3l.evaluation.look) tries to predict from the pooled features.
+
+    The envs already put these quantities into ``info`` for their rewards and oracles, so the probe
+    needs no change of the observations; ``names`` label the target's dimensions.
+    """
+
+    names: tuple[str, ...]
+    read: Callable[[dict[str, Any]], list[float]]
+
+
+def _peg_to_hole(info: dict[str, Any]) -> list[float]:
+    return [float(p) - float(t) for p, t in zip(info["peg_pos"], info["target_pos"], strict=True)]
+
+
+PROBE_TARGETS: dict[str, ProbeTarget] = {
+    "insertion": ProbeTarget(("peg_to_hole_x", "peg_to_hole_y", "peg_to_hole_z"), _peg_to_hole),
+    "door": ProbeTarget(("hinge_angle", "handle_angle"),
+                        lambda info: [float(info["hinge_angle"]), float(info["handle_angle"])]),
+    "hand": ProbeTarget(("rotation_error",), lambda info: [float(info["rotation_error"])]),
+}
+"""Task -> the state its policy must see to act closed-loop (insertion: the peg-to-hole offset;
+door: the hinge and handle angles; hand: the orientation error). A task without an entry gets no
+probe (its R^2 is NaN); a registered task may add one."""

@@ -93,6 +93,7 @@ def _snakefile_figure_inputs(namespace: dict):
 def test_the_snakefile_declares_the_tables_each_figure_reads(name, tmp_path, monkeypatch):
     import types
 
+    from m3l.figures import look as lf
     from m3l.figures import results as rf
 
     spec = parse_spec({"experiment": "e", "tasks": ["insertion"], "methods": ["m3l"], "seeds": [0]})
@@ -101,6 +102,7 @@ def test_the_snakefile_declares_the_tables_each_figure_reads(name, tmp_path, mon
     for fn in ("plot_learning_curves", "plot_generalization", "plot_baselines", "plot_frame_stack",
                "save_png", "save_pdf"):
         monkeypatch.setattr(rf, fn, lambda *a, **k: None)
+    monkeypatch.setattr(lf, "plot_look", lambda *a, **k: None)
     rp.make_figure(name, spec, tmp_path / "spec.yaml", "results", tmp_path / "figs")
 
     inputs = _snakefile_figure_inputs({"ROOT": "results", "MAIN": "e", "FS_EXP": "e", "MAE_RUN": None,

@@ -448,11 +448,13 @@ def test_file_format_constants_are_pinned():
     """The column lists and file names behind train_log.csv, eval.csv and eval.json, and the
     checkpoint format tag, name pattern and required keys: old files are read back by these
     (aggregation, resumption, evaluation), so a change would break every existing result."""
+    # feature_spread (after std) was added by the look diagnostics: an old log resumed under
+    # this header gets it empty (train._truncate_log rewrites the header), readers go by name.
     assert LOG_COLUMNS == [
         "env_steps", "iteration", "episode_return", "episode_length", "success_rate", "rep_loss",
         "rec_image", "rec_tactile", "pg_loss", "value_loss", "entropy_loss", "approx_kl",
-        "clip_fraction", "explained_variance", "std", "fps", "rollout_fps", "update_seconds",
-        "wall_time",
+        "clip_fraction", "explained_variance", "std", "feature_spread", "fps", "rollout_fps",
+        "update_seconds", "wall_time",
     ]
     assert COLUMNS == ["task", "method", "seed", "checkpoint_step", "condition", "episode", "return",
                        "success", "length", "frame_stack", "deterministic", "episode_seed"]
@@ -508,11 +510,11 @@ def test_real_train_log_header(real_run):
     _, _, run_dir = real_run
     with open(run_dir / "train_log.csv", newline="") as f:
         rows = list(csv.reader(f))
-    assert rows[0] == [
+    assert rows[0] == [  # feature_spread: the look diagnostics' column (see above)
         "env_steps", "iteration", "episode_return", "episode_length", "success_rate", "rep_loss",
         "rec_image", "rec_tactile", "pg_loss", "value_loss", "entropy_loss", "approx_kl",
-        "clip_fraction", "explained_variance", "std", "fps", "rollout_fps", "update_seconds",
-        "wall_time",
+        "clip_fraction", "explained_variance", "std", "feature_spread", "fps", "rollout_fps",
+        "update_seconds", "wall_time",
     ]
     assert [(r[0], r[1]) for r in rows[1:]] == [("32", "1"), ("64", "2")]
 
@@ -553,10 +555,16 @@ def test_real_eval_json_keys(real_run):
     renamed keys would make every old evaluation look stale (or unreadable by the report)."""
     _, _, run_dir = real_run
     prov = json.loads((run_dir / "eval.json").read_text())
+    # "look" (the look diagnostics, one entry per checkpoint and condition) is new; old files
+    # without it are read as "not measured" by the report (m3l.tables.look).
     assert sorted(prov) == [
         "checkpoints", "config_hash", "device", "eval", "eval_hash", "eval_precision", "experiment",
-        "finished_at", "git", "host", "method", "n_rows", "packages", "run_id", "seconds", "seed",
-        "spec_hash", "task", "train_precision"]
+        "finished_at", "git", "host", "look", "method", "n_rows", "packages", "run_id", "seconds",
+        "seed", "spec_hash", "task", "train_precision"]
+    assert [(e["checkpoint_step"], e["condition"]) for e in prov["look"]] == [
+        (32, "test"), (32, "train"), (64, "test"), (64, "train")]
+    assert sorted(prov["look"][0]) == ["action_spread", "checkpoint_step", "condition", "feature_spread",
+                                       "open_loop", "probe_r2", "states", "value_ev"]
     assert sorted(prov["device"]) == ["cuda_build", "device", "name", "precision", "requested",
                                       "threads", "torch"]
     assert [sorted(c) for c in prov["checkpoints"]] == [["file", "sha256", "step"]] * 2

@@ -19,6 +19,10 @@ where it was measured it paid a long compile for no gain (README, Benchmarks;
 docs/fidelity.md#precision), so ``benchmarks/update_throughput.py`` keeps measuring it where it
 might pay.
 
+Every update also logs ``feature_spread`` (train_log.csv, TensorBoard's ``train/``): how much the
+pooled policy features vary across each minibatch's states relative to their size, next to sb3's
+``explained_variance`` of the critic; both near 0 mean an open-loop policy (m3l.evaluation.look).
+
 ``micro_batch`` splits a minibatch into chunks whose gradients accumulate before the one step.
 Every loss term is a mean over samples with the same element count per sample, so weighting each
 chunk by its share of the minibatch reproduces the full-batch gradient; only activation memory
@@ -53,6 +57,14 @@ def torch_threads(n: int | None) -> Iterator[None]:
         yield
     finally:
         th.set_num_threads(before)
+
+
+def feature_spread(features: th.Tensor) -> th.Tensor:
+    """Std across the batch's states (mean over feature dims) over the mean |feature|: the
+    training-time twin of the evaluation's ``feature_spread`` (m3l.evaluation.look), from the
+    features the update computes anyway. Near 1e-3 the heads see one vector whatever the state."""
+    f = features.float()
+    return f.std(0, unbiased=False).mean() / (f.mean(0).abs().mean() + 1e-30)
 
 
 class PPOMAE(PPO):
@@ -239,6 +251,7 @@ class PPOMAE(PPO):
                 rep, rep_stats = self._rep_loss(sub.observations, shared, inputs)
         values, log_prob, entropy = policy.evaluate_features(features, actions)
         loss, stats = self._ppo_terms(values, log_prob, entropy, sub, sub.advantages, clip_range, clip_range_vf)
+        stats["feature_spread"] = feature_spread(features.detach())
         if joint_rep:
             loss = loss + rep.float()
             stats.update(rep_loss=rep.detach(), **rep_stats)

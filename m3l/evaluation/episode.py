@@ -50,11 +50,16 @@ def _newest(x: np.ndarray, rank: int) -> np.ndarray:
     return x[-1] if x.ndim > rank else x
 
 
-def play_episode(policy: Any, env: Any, seed: int, deterministic: bool, frames: bool = False) -> Episode:
+def play_episode(policy: Any, env: Any, seed: int, deterministic: bool, frames: bool = False,
+                 watch: Any = None) -> Episode:
     """One episode of ``policy`` in ``env`` from ``reset(seed=seed)``, to termination or truncation.
 
     The whole episode runs under ``torch.inference_mode``: no step needs autograd, and the video
-    frames are numpy copies of the observations, never tensors.
+    frames are numpy copies of the observations, never tensors. ``watch`` (e.g. a
+    :class:`m3l.evaluation.look.LookRecorder`) is told each step's ``info`` before the policy acts
+    on its observation (``watch.see(info)``) and, at the end, the last observation, the rewards and
+    whether the episode was truncated (``watch.end(obs, rewards, truncated)``); it never changes
+    an action.
     """
     import torch as th
 
@@ -65,11 +70,15 @@ def play_episode(policy: Any, env: Any, seed: int, deterministic: bool, frames: 
             episode.keep(obs)
         done = False
         while not done:
+            if watch is not None:
+                watch.see(info)
             action, _ = policy.predict(obs, deterministic=deterministic)
             obs, reward, terminated, truncated, info = env.step(action)
             episode.rewards.append(float(reward))
             if frames:
                 episode.keep(obs)
             done = terminated or truncated
+        if watch is not None:
+            watch.end(obs, episode.rewards, bool(truncated and not terminated))
     episode.success = bool(info.get("is_success", False))
     return episode

@@ -20,7 +20,10 @@ Outputs, written atomically into the run directory:
 * ``eval.csv``: task, method, seed, checkpoint_step, condition, episode, return, success, length,
   plus frame_stack, deterministic and episode_seed;
 * ``eval.json``: provenance: git commit and dirty flag, package versions, the spec hash, the
-  run's resolved-config hash, the evaluation settings and the sha256 of every checkpoint used.
+  run's resolved-config hash, the evaluation settings and the sha256 of every checkpoint used;
+  and ``look``, one entry per checkpoint and condition: does the policy look at all
+  (:mod:`m3l.evaluation.look`: feature and action spread across states, the critic's explained
+  variance, a linear probe of the task's true state, the open-loop verdict).
 
 ``--video N`` records instead of evaluating: the first N episodes of every evaluated checkpoint
 and condition as MP4 (:mod:`m3l.evaluation.video`: camera view beside the tactile maps, return and success in
@@ -54,6 +57,7 @@ import m3l
 from m3l.atomic import atomic_write_json, atomic_write_text
 from m3l.catalog import get_task
 from m3l.evaluation import video
+from m3l.evaluation.look import LOOK_FIELDS, finite, is_open_loop
 from m3l.evaluation.protocol import EVAL_PRECISION, EvalError, Played, Protocol
 from m3l.runs.checkpoint import EXIT_UNUSABLE
 from m3l.runs.device import DeviceError, resolve_device
@@ -137,24 +141,40 @@ def csv_text(columns: list[str], rows: list[dict[str, Any]]) -> str:
     return buffer.getvalue()
 
 
+def look_entry(played: Played) -> dict[str, Any]:
+    """One entry of eval.json's ``look`` list: where it was measured, its numbers (NaN as null)
+    and the open-loop verdict (m3l.evaluation.look)."""
+    numbers = {k: finite(played.look[k]) if k != "states" else played.look[k] for k in LOOK_FIELDS}
+    return {"checkpoint_step": played.step, "condition": played.condition, **numbers,
+            "open_loop": is_open_loop(played.look["action_spread"])}
+
+
 def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | None = None, *,
-                 spec_digest: str | None = None, log: Any = None) -> Path:
-    """Evaluate one run into ``run_dir/eval.csv`` (+ ``eval.json``); returns the csv path."""
+                 spec_digest: str | None = None, log: Any = None, look: bool = True) -> Path:
+    """Evaluate one run into ``run_dir/eval.csv`` (+ ``eval.json``, with the look diagnostics of
+    every checkpoint and condition unless ``look`` is false: benchmarks only); returns the csv path."""
     eval_cfg, log = eval_cfg or EvalConfig(), log or sys.stderr  # stderr as it is now (capture, redirect)
     run_dir = RunDir(run_dir)
     protocol = Protocol(cfg, run_dir, eval_cfg, log)
     started = time.time()
     rows: list[dict[str, Any]] = []
+    looks: list[dict[str, Any]] = []
     with protocol:
         seconds = 0.0
-        for played in protocol.play(eval_cfg.episodes):
+        for played in protocol.play(eval_cfg.episodes, look=look):
             rows.append(eval_row(cfg, eval_cfg, played))
             seconds += played.seconds
             if played.index == eval_cfg.episodes - 1:  # the last episode of a checkpoint and condition
                 recent = rows[-eval_cfg.episodes:]
+                seen = ""
+                if played.look is not None:
+                    looks.append(look_entry(played))
+                    seen = (f"; looks: features {played.look['feature_spread']:.2g}, action "
+                            f"{played.look['action_spread']:.2g}, value EV {played.look['value_ev']:.2g}, "
+                            f"probe R^2 {played.look['probe_r2']:.2g}")
                 print(f"{cfg.run_id} step {played.step} {played.condition}: success "
                       f"{np.mean([r['success'] for r in recent]):.2f}, return "
-                      f"{np.mean([r['return'] for r in recent]):.3g} ({seconds:.1f}s)", file=log)
+                      f"{np.mean([r['return'] for r in recent]):.3g} ({seconds:.1f}s){seen}", file=log)
                 seconds = 0.0
     used = [{"file": str(path.relative_to(run_dir.path)), "step": RunDir.step_of(path), "sha256": sha256_file(path)}
             for path in protocol.checkpoints]
@@ -164,7 +184,8 @@ def evaluate_run(cfg: RunConfig, run_dir: str | Path, eval_cfg: EvalConfig | Non
         "eval": eval_cfg.model_dump(mode="json"), "eval_hash": eval_cfg.config_hash(),
         # The checkpoints were trained at this precision; the evaluation forward always runs fp32.
         "train_precision": {"amp": cfg.train.amp}, "eval_precision": EVAL_PRECISION,
-        "device": protocol.device, "checkpoints": used, "n_rows": len(rows), "git": git_state(), "packages": package_versions(),
+        "device": protocol.device, "checkpoints": used, "n_rows": len(rows),
+        **({"look": looks} if look else {}), "git": git_state(), "packages": package_versions(),
         "host": platform.node(), "seconds": round(time.time() - started, 2),
         "finished_at": datetime.datetime.now(datetime.UTC).isoformat(),
     }

@@ -9,6 +9,7 @@ initial states (common random numbers, docs/pitfalls.md#shared-global-rng).
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from collections.abc import Iterator
@@ -21,7 +22,8 @@ import numpy as np
 from m3l.catalog import CONDITION_SEED_CODES
 from m3l.envs.factory import make_env
 from m3l.evaluation.episode import Episode, play_episode
-from m3l.runs.checkpoint import CheckpointError, list_checkpoints, load_policy
+from m3l.evaluation.look import LookRecorder
+from m3l.runs.checkpoint import CheckpointError, list_checkpoints, load_checkpoint, load_policy
 from m3l.runs.device import describe_device, resolve_device, startup_line
 from m3l.runs.rundir import RunDir
 from m3l.spec.schema import EvalConfig, RunConfig
@@ -69,9 +71,20 @@ def checked_policy(cfg: RunConfig, path: Path, device: str) -> Any:
     return policy
 
 
+def return_scale(cfg: RunConfig, path: Path) -> float:
+    """The factor from a checkpoint's critic values to raw-reward returns: the critic learned the
+    returns of rewards that VecNormalize divided by sqrt(ret_rms.var + eps) (sb3's eps, 1e-8)."""
+    if not cfg.train.normalize_reward:
+        return 1.0
+    ret_rms = load_checkpoint(path)["vecnormalize"]["ret_rms"]
+    return float(np.sqrt(float(np.asarray(ret_rms["var"])) + 1e-8))
+
+
 @dataclass(frozen=True)
 class Played:
-    """One episode of the grid: where it sits, its reset seed, what it earned, how long it took."""
+    """One episode of the grid: where it sits, its reset seed, what it earned, how long it took;
+    the last episode of a checkpoint and condition carries that group's look diagnostics
+    (:mod:`m3l.evaluation.look`) when they were asked for."""
 
     checkpoint: Path
     step: int
@@ -80,6 +93,7 @@ class Played:
     seed: int
     episode: Episode
     seconds: float
+    look: dict[str, float | int] | None = None
 
 
 class Protocol:
@@ -107,16 +121,21 @@ class Protocol:
             env.close()
         self.envs = {}
 
-    def play(self, episodes: int, frames: bool = False) -> Iterator[Played]:
+    def play(self, episodes: int, frames: bool = False, look: bool = False) -> Iterator[Played]:
         """The first ``episodes`` episodes of every checkpoint (oldest first) and condition, in that
-        order; each checkpoint is loaded, and checked against the run's config, once."""
+        order; each checkpoint is loaded, and checked against the run's config, once. ``look``
+        records the episodes' look diagnostics (hooks only: the episodes are the same)."""
         cfg, eval_cfg = self.cfg, self.eval_cfg
         for path in self.checkpoints:
             policy = checked_policy(cfg, path, self.device["device"])
-            step = RunDir.step_of(path)
+            step, scale = RunDir.step_of(path), return_scale(cfg, path) if look else 1.0
             for condition, env in self.envs.items():
+                recorder = LookRecorder(policy, cfg.task, cfg.train.gamma, scale) if look else None
                 for index in range(episodes):
                     seed = episode_seed(eval_cfg.seed, cfg.seed, condition, index)
                     t0 = time.time()
-                    episode = play_episode(policy, env, seed, eval_cfg.deterministic, frames)
-                    yield Played(path, step, condition, index, seed, episode, time.time() - t0)
+                    with recorder or contextlib.nullcontext():
+                        episode = play_episode(policy, env, seed, eval_cfg.deterministic, frames, recorder)
+                    last = recorder is not None and index == episodes - 1
+                    yield Played(path, step, condition, index, seed, episode, time.time() - t0,
+                                 recorder.summary() if last else None)

@@ -8,7 +8,9 @@ Stages (default ``all``, in this order):
   ``results/<experiment>/summary.csv`` (mean +- s.e. over seeds of per-seed means, the paper's
   statistic), ``robust.csv`` (rliable IQM/mean with stratified-bootstrap CIs and probability of
   improvement), ``curves.csv`` (learning curves on a common step grid) and ``auc.csv`` (per-seed
-  normalised area under the success curve). A spec with ``variants`` gets a ``variant`` column in
+  normalised area under the success curve) and ``look.csv`` (the look diagnostics of every
+  evaluated checkpoint, from the runs' eval.json; their mean +- s.e. over seeds also joins
+  summary.csv's rows). A spec with ``variants`` gets a ``variant`` column in
   each, so every variant has its own rows. A run without ``eval.csv`` is an error naming it, and
   so is a run whose stored config differs from the spec's (``stale (differs: FIELD)``, as
   ``m3l.run --dry-run`` says).
@@ -16,7 +18,8 @@ Stages (default ``all``, in this order):
   rule of :mod:`m3l.tables.claims`; the frame-stack claim reads the frame-stack experiment's tables.
 * ``figures``: PDFs under ``<figures dir>/<experiment>/`` (the figures dir is ``--figures-dir``,
   else the spec's ``report.figures_dir``, default ``figures``): ``learning_curves``,
-  ``generalization``, ``baselines``, ``frame_stack``, ``mae_reconstruction`` and those env figures
+  ``generalization``, ``baselines``, ``frame_stack``, ``mae_reconstruction``, ``look`` (does the
+  policy look? over training) and those env figures
   of :mod:`m3l.figures.envs` that show one of the spec's tasks. One folder per experiment, so that
   no experiment's figure can overwrite another's or stand in for it as a Snakemake target.
   ``--figure NAME`` builds one (the Snakefile does this).
@@ -111,6 +114,14 @@ def _eval_files(spec: Spec, results_root: str | Path) -> dict[Path, dict]:
     return files
 
 
+def _look_files(spec: Spec, results_root: str | Path) -> dict[Path, dict]:
+    """Each run's eval.json (written with its eval.csv, which _eval_files requires) with what the
+    file does not say: frame stack and variant, the keys summary.csv's rows carry."""
+    return {RunDir(cfg.run_dir(results_root)).eval_json: {"frame_stack": cfg.train.frame_stack,
+                                                          **_run_identity(cfg)}
+            for cfg in spec.runs()}
+
+
 def _train_log_identities(spec: Spec, results_root: str | Path) -> dict[Path, dict]:
     out, missing = {}, []
     for cfg in spec.runs():
@@ -130,16 +141,22 @@ def aggregate(spec: Spec, results_root: str | Path = "results") -> dict[str, Pat
     from m3l.tables import aggregate as ag  # noqa: PLC0415
     from m3l.tables import curves, robust  # noqa: PLC0415
 
+    from m3l.tables import look  # noqa: PLC0415
+
     refuse_stale_runs(spec, results_root)
     rc, out_dir = spec.report, experiment_dir(spec, results_root)
-    evals = ag.load_eval(_eval_files(spec, results_root))
+    eval_files = _eval_files(spec, results_root)
+    evals = ag.load_eval(eval_files)
     logs = ag.load_train_logs(_train_log_identities(spec, results_root))
+    looks = look.load_looks(_look_files(spec, results_root))
     paths = {
-        "summary.csv": ag.write_summary(ag.summarize(evals), spec.experiment, results_root),
+        "summary.csv": ag.write_summary(look.with_looks(ag.summarize(evals), looks), spec.experiment,
+                                        results_root),
         "robust.csv": robust.write_robust(robust.robust_stats(evals, reps=rc.bootstrap_reps),
                                           spec.experiment, results_root),
         "curves.csv": ag.write_csv(curves.learning_curves(logs, rc.curve_bins), out_dir / "curves.csv"),
         "auc.csv": ag.write_csv(curves.area_under_curve(logs), out_dir / "auc.csv"),
+        "look.csv": ag.write_csv(looks, out_dir / "look.csv"),
     }
     return paths
 
@@ -216,6 +233,10 @@ def make_figure(name: str, spec: Spec, spec_path: str | Path, results_root: str 
             task = "insertion" if "insertion" in spec.tasks else spec.tasks[0]
             method = "m3l" if "m3l" in spec.methods else spec.methods[0]
         fig = rf.plot_frame_stack(_figure_table(name, base), task=task, method=method, metric=curve_metric)
+    elif name == "look":
+        from m3l.figures.look import plot_look  # noqa: PLC0415
+
+        fig = plot_look(_figure_table(name, base))
     elif name == "mae_reconstruction":
         return _mae_figure(spec, results_root, out)
     elif name in ENV_FIGURE_NAMES:

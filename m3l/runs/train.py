@@ -61,7 +61,8 @@ from m3l.spec.schema import LoggingConfig, RunConfig, resolve_stored
 PROGRESS_COLUMNS = ["env_steps", "iteration"]
 EPISODE_COLUMNS = ["episode_return", "episode_length", "success_rate"]  # over sb3's recent episodes
 UPDATE_COLUMNS = ["rep_loss", "rec_image", "rec_tactile", "pg_loss", "value_loss", "entropy_loss",
-                  "approx_kl", "clip_fraction", "explained_variance", "std"]  # PPOMAE.train_stats' keys
+                  "approx_kl", "clip_fraction", "explained_variance", "std",
+                  "feature_spread"]  # PPOMAE.train_stats' keys
 SPEED_COLUMNS = ["fps", "rollout_fps", "update_seconds", "wall_time"]
 LOG_COLUMNS = [*PROGRESS_COLUMNS, *EPISODE_COLUMNS, *UPDATE_COLUMNS, *SPEED_COLUMNS]
 

@@ -11,6 +11,11 @@ Verdict rule for "A beats B" (documented again at the top of claims.md):
    which downgrades the verdict to *inconclusive*. The s.e. test is the paper's own yardstick
    (its bars are mean +- s.e. over 5 seeds); the CI test keeps one lucky seed from deciding.
 
+4. A success-rate comparison of two policies that are both open-loop (their deterministic action
+   varies across states by less than ``OPEN_LOOP_ACTION_SPREAD`` of the policy's std, summary.csv's
+   look columns, m3l.evaluation.look) is *inconclusive* whatever the numbers: neither policy acts
+   on what it sees, so the difference comes from aim, not sight. Not measured is not open-loop.
+
 Claims over several comparisons (every task; every representation method) are *supported* when
 all parts are, *not supported* when any part is, and *inconclusive* otherwise. Each part is
 also listed, so a partial reproduction is visible.
@@ -33,6 +38,7 @@ import pandas as pd
 
 from m3l.atomic import atomic_write_text
 from m3l.catalog import MAIN_FRAME_STACK, TASKS
+from m3l.evaluation.look import OPEN_LOOP_ACTION_SPREAD, is_open_loop
 from m3l.tables.curves import summarize_auc
 
 SUPPORTED = "supported"
@@ -48,8 +54,11 @@ RULE = (
     "sqrt(se_A^2 + se_B^2) over seeds and, where robust.csv has IQM 95% bootstrap CIs for both, "
     "those CIs do not overlap; *not supported* when the difference is below minus the pooled s.e. "
     "(with the same CI condition); *inconclusive* otherwise, including when a method, task or "
-    "frame-stack value is missing or has fewer than 2 seeds. A claim over several comparisons is "
-    "supported when all its parts are, not supported when any part is, inconclusive otherwise."
+    "frame-stack value is missing or has fewer than 2 seeds, and when both policies of a "
+    "success comparison are open-loop (their mean action varies across states by less than "
+    f"{OPEN_LOOP_ACTION_SPREAD} of the policy's std: the difference is aim, not sight). A claim "
+    "over several comparisons is supported when all its parts are, not supported when any part "
+    "is, inconclusive otherwise."
 )
 
 
@@ -182,12 +191,33 @@ def _poi_text(robust: pd.DataFrame | None, method: str, baseline: str, condition
 # the claims
 
 
+def _action_spread(summary: pd.DataFrame | None, **where) -> float:
+    """A method's mean action spread (summary.csv's look columns); NaN where not measured."""
+    rows = _select(summary, **where)
+    if len(rows) != 1 or "action_spread_mean" not in rows:
+        return math.nan
+    return float(rows["action_spread_mean"].iloc[0])
+
+
+def open_loop_guard(verdict: str, numbers: str, spreads: tuple[float, float]) -> tuple[str, str]:
+    """Rule 4: a success difference between two open-loop policies (m3l.evaluation.look) is no
+    finding, so a supported or not-supported verdict becomes inconclusive. Unmeasured spreads
+    (NaN, evaluations older than the diagnostics) leave the verdict as it is."""
+    if not all(is_open_loop(x) for x in spreads):
+        return verdict, numbers
+    note = (f" (both open-loop: mean-action spread {_fmt(spreads[0])} and {_fmt(spreads[1])} of the "
+            f"policy's std, below {OPEN_LOOP_ACTION_SPREAD}; not a finding)")
+    return (INCONCLUSIVE if verdict in (SUPPORTED, NOT_SUPPORTED) else verdict), numbers + note
+
+
 def _eval_comparison(cid, summary, robust, method, baseline, task, condition, metric) -> Claim:
     def est(m):
         return _estimate(summary, metric, m, robust,
                          {"task": task, "method": m, "condition": condition, "metric": metric},
                          task=task, method=m, condition=condition)
     verdict, numbers = compare(est(method), est(baseline), (method, baseline))
+    spreads = tuple(_action_spread(summary, task=task, method=m, condition=condition) for m in (method, baseline))
+    verdict, numbers = open_loop_guard(verdict, numbers, spreads)
     return Claim(id=f"{cid}.{task}", statement=f"{method} > {baseline} on {task}",
                  statistic=f"{condition} {metric}", verdict=verdict, numbers=numbers)
 
