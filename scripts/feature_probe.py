@@ -10,6 +10,10 @@ action, and a linear probe: the held-out R^2 of a ridge regression from the stan
 features to the task's state (insertion: peg minus hole position; door: hinge and handle angles;
 hand: rotation error), fitted on even episodes and scored on odd ones.
 
+Every evaluation now records the same numbers on its own episodes (m3l.evaluation.look, eval.json's
+``look``); this script stays for the states the oracles reach, which an open-loop policy never
+visits, and for runs evaluated before the diagnostics existed.
+
 The two tell different failures apart. Features that vary by 1e-4 of their size but probe well
 carry the state at a scale the MLP heads cannot use yet (the encoder must grow it); features that
 probe at R^2 ~ 0 do not carry it at all. Either way the policy is open-loop, whatever its return.
@@ -23,46 +27,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from m3l.catalog import PROBE_TARGETS
 from m3l.envs.door_oracle import DoorOracle
 from m3l.envs.factory import make_env
 from m3l.envs.insertion_oracle import InsertionOracle
+from m3l.evaluation.look import relative_spread, ridge_r2
 from m3l.runs.checkpoint import list_checkpoints, load_policy
-
-# The state each task's probe regresses on, read from the step's public info.
-STATE_OF = {
-    "insertion": lambda info: np.asarray(info["peg_pos"]) - np.asarray(info["target_pos"]),
-    "door": lambda info: np.array([info["hinge_angle"], info["handle_angle"]]),
-    "hand": lambda info: np.array([info["rotation_error"]]),
-}
-
-
-def ridge_r2(x: np.ndarray, y: np.ndarray, train: np.ndarray, alpha: float | None = None) -> float:
-    """Held-out R^2 (mean over state dims) of ridge regression on z-scored features.
-
-    The penalty defaults to a tenth of the number of training states: enough that 64-128
-    features fitted on a few hundred correlated states do not chase noise, little enough that
-    a state carried by a few feature directions still probes near 1.
-    """
-    if train.all() or not train.any():
-        return float("nan")
-    mu, sd = x[train].mean(0), x[train].std(0) + 1e-12
-    z = (x - mu) / sd
-    a = np.c_[z, np.ones(len(z))]
-    reg = (0.1 * train.sum() if alpha is None else alpha) * np.eye(a.shape[1])
-    reg[-1, -1] = 0.0  # no penalty on the intercept
-    w = np.linalg.solve(a[train].T @ a[train] + reg, a[train].T @ y[train])
-    pred, test = a[~train] @ w, y[~train]
-    ss_res = ((pred - test) ** 2).sum(0)
-    ss_tot = ((test - test.mean(0)) ** 2).sum(0) + 1e-12
-    return float(np.mean(1.0 - ss_res / ss_tot))
-
 
 def probe(path: Path, episodes: int, steps: int) -> dict[str, float | list[float]]:
     policy, cfg = load_policy(path, "cpu")
     env = make_env(cfg.task, cfg, seed=0)
     rng = np.random.default_rng(0)
     features, values, means, states, episode_of = [], [], [], [], []
-    state_of = STATE_OF.get(cfg.task)
+    target = PROBE_TARGETS.get(cfg.task)
     try:
         for episode in range(episodes):
             obs, info = env.reset(seed=500 + episode)
@@ -79,8 +56,8 @@ def probe(path: Path, episodes: int, steps: int) -> dict[str, float | list[float
                     means.append(policy.action_net(latent_pi)[0].numpy())
                 features.append(f[0].numpy())
                 episode_of.append(episode)
-                if state_of is not None:
-                    states.append(state_of(info))
+                if target is not None:
+                    states.append(target.read(info))
                 if oracle is not None:
                     action = oracle(info)
                 elif door is not None:
@@ -98,7 +75,7 @@ def probe(path: Path, episodes: int, steps: int) -> dict[str, float | list[float
         probe_r2 = ridge_r2(f, np.array(states, dtype=np.float64), np.array(episode_of) % 2 == 0)
     return {
         "states": len(f),
-        "feature_variation": float(f.std(0).mean() / np.abs(f.mean(0)).mean()),
+        "feature_variation": relative_spread(f),
         "value_std": float(np.std(values)),
         "action_mean_std": [round(float(v), 5) for v in np.array(means, dtype=np.float64).std(0)],
         "state_probe_r2": probe_r2,

@@ -34,7 +34,7 @@ def test_probe_without_checkpoints_says_what_to_do(tmp_path):
 
 def test_ridge_probe_tells_a_carried_state_from_none():
     """R^2 near 1 when the state is a tiny linear direction of the features, near 0 when absent."""
-    ridge_r2 = load_script("feature_probe").ridge_r2
+    from m3l.evaluation.look import ridge_r2
     rng = np.random.default_rng(0)
     state = rng.normal(size=(400, 2))
     noise = rng.normal(size=(400, 16))

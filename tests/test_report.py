@@ -73,6 +73,10 @@ def test_report_writes_summary_robust_claims_and_figures(tree):
     assert (summary["n_episodes"] == 2 * 2 * 2).all()
     assert summary["success_se"].notna().all()  # 2 seeds: a real standard error
 
+    look = pd.read_csv(root / "rep" / "look.csv")  # every run x checkpoint x condition, from eval.json
+    assert len(look) == 2 * 2 * 2 * 2 and (look["feature_spread"] > 0).all() and (look["states"] > 0).all()
+    assert summary["action_spread_mean"].notna().all() and summary["open_loop_seeds"].between(0, 2).all()
+
     robust = pd.read_csv(root / "rep" / "robust.csv")
     assert {"iqm", "mean", "poi"} <= set(robust["statistic"])
     assert (robust["reps"] == 50).all()
