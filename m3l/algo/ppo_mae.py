@@ -128,9 +128,16 @@ class PPOMAE(PPO):
     ) -> bool:
         """sb3's rollout under inference mode: the per-step forward (batch = n_envs) keeps no
         autograd bookkeeping at all (sb3 only disables gradients); bf16 where enabled comes from
-        the policy's ``amp_dtype``."""
-        with th.inference_mode():
-            return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+        the policy's ``amp_dtype``. A running feature norm updates its statistics here only."""
+        norm = self.policy.features_extractor.norm  # model.feature_norm: running (m3l/models/remedies.py)
+        if norm is not None:
+            norm.tracking = True  # its statistics follow the rollouts' states, fixed in the update
+        try:
+            with th.inference_mode():
+                return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+        finally:
+            if norm is not None:
+                norm.tracking = False
 
     def _rep_loss(self, obs: dict[str, th.Tensor], tokens: dict | None = None, inputs: dict | None = None):
         mae = self.policy.mae

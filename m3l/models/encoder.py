@@ -143,6 +143,8 @@ class MultimodalEncoder(nn.Module):
         depth: int = 4,
         heads: int = 4,
         mlp_dim: int = 512,
+        modality_init_std: float | None = None,
+        conv_scale: float | None = None,
     ):
         super().__init__()
         self.num_tactile, self.frame_stack, self.dim = num_tactile, frame_stack, dim
@@ -152,6 +154,11 @@ class MultimodalEncoder(nn.Module):
         self.modality = nn.Embedding(1 + num_tactile, dim)
         self.register_buffer("pos", sincos_2d(GRID, dim), persistent=False)
         self.transformer = Transformer(dim, depth, heads, mlp_dim)
+        # Remedies (m3l/models/remedies.py), applied after every default init so that, unset, the
+        # parameters, their RNG draws and the state dict are the paper's network's.
+        if modality_init_std is not None:
+            nn.init.normal_(self.modality.weight, std=modality_init_std)
+        self.conv_scale = None if conv_scale is None else nn.Parameter(torch.tensor(float(conv_scale)))
 
     @property
     def streams(self) -> list[str]:
@@ -187,15 +194,19 @@ class MultimodalEncoder(nn.Module):
         tokens = {}
         tactile = [s for s in streams if s != "image"]
         if "image" in streams:
-            feat = self.image_cnn(inputs["image"]).flatten(2).transpose(1, 2)
+            feat = self._scaled(self.image_cnn(inputs["image"]).flatten(2).transpose(1, 2))
             tokens["image"] = feat + self.modality.weight[0] + self.pos
         if tactile:
             # One batched call: the CNN is shared across sensors, so stacking them is free.
             x = torch.cat([inputs[s] for s in tactile], dim=0)
-            feats = self.tactile_cnn(x).flatten(2).transpose(1, 2).chunk(len(tactile), dim=0)
+            feats = self._scaled(self.tactile_cnn(x).flatten(2).transpose(1, 2)).chunk(len(tactile), dim=0)
             for name, feat in zip(tactile, feats):
                 tokens[name] = feat + self.modality.weight[1 + int(name[7:])] + self.pos
         return tokens
+
+    def _scaled(self, feat: torch.Tensor) -> torch.Tensor:
+        """The early-conv outputs times the learned ``conv_scale`` where that option is on."""
+        return feat if self.conv_scale is None else feat * self.conv_scale
 
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
         return self.transformer(tokens)

@@ -35,5 +35,28 @@ class NetworkConfig:
         """One transformer layer each for actor and critic (paper) instead of a shared one (release)."""
         return self.model.get("actor_critic_layers", "shared") == "separate"
 
+    # The remedies for blind features at small budgets (m3l/models/remedies.py). Like
+    # actor_critic_layers they live in the model block; absent, each is the paper's network.
+
+    @property
+    def feature_norm(self) -> Literal["none", "running"]:
+        """``running``: pooled features standardised by running statistics (RunningNorm)."""
+        return self.model.get("feature_norm") or "none"
+
+    @property
+    def modality_init_std(self) -> float | None:
+        """The modality embedding's init std; None: N(0, 1), PyTorch's and the release's."""
+        return self.model.get("modality_init_std")
+
+    @property
+    def conv_scale(self) -> float | None:
+        """Init of a learned scalar on the early-conv outputs; None: no such parameter."""
+        return self.model.get("conv_scale")
+
+    @property
+    def pooling(self) -> Literal["mean", "attention"]:
+        """How the policy's tokens become one vector: their mean (paper) or AttentionPool."""
+        return self.model.get("pooling") or "mean"
+
 
 __all__ = ["NetworkConfig", "RecLoss"]

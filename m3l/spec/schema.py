@@ -126,6 +126,16 @@ class ModelConfig(Strict):
     )
     net_arch: list[PosInt] = Field(default_factory=lambda: [256, 256])
     log_std_init: float = 0.0
+    # Remedies for blind policy features at small budgets (m3l/models/remedies.py); each None is
+    # the paper's network and stays out of the run's config and hash (REMEDY_KEYS).
+    feature_norm: Literal["running"] | None = Field(
+        None, description="running: standardise the pooled policy features by running statistics")
+    modality_init_std: float | None = Field(
+        None, gt=0, description="init std of the modality embedding; None: N(0, 1) as the paper")
+    conv_scale: float | None = Field(
+        None, gt=0, description="a learned scale on the early-conv outputs, initialised at this value")
+    pooling: Literal["attention"] | None = Field(
+        None, description="attention: a learned query pools the policy's tokens; None: their mean")
 
     @model_validator(mode="after")
     def _shapes(self) -> ModelConfig:
@@ -158,6 +168,10 @@ TASK_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+REMEDY_KEYS: tuple[str, ...] = ("feature_norm", "modality_init_std", "conv_scale", "pooling")
+"""The model block's remedy options: dumped and hashed only when set."""
+
+
 class RunConfig(Strict):
     """Everything one training run depends on; its dump is the run directory's config.yaml."""
 
@@ -186,6 +200,9 @@ class RunConfig(Strict):
             exclude["variant"] = True
         if self.train.update_threads is None:
             exclude["train"] = {"update_threads"}
+        unset = {k for k in REMEDY_KEYS if getattr(self.model, k) is None}
+        if unset:
+            exclude["model"] = unset
         return self.model_dump(mode="json", exclude=exclude or None)
 
     def config_hash(self) -> str:

@@ -1,0 +1,87 @@
+"""Options against blind policy features at small budgets (the ``model:`` block's remedy keys).
+
+At initialisation the pooled policy features of the paper's network are nearly the same vector in
+every state (their spread across states is ~1e-3 of their size, as in the authors' release): each
+token is an early-conv output of ~0.05 per element plus a modality embedding (N(0, 1)) and sin-cos
+positions of ~1, so less than 1% of it depends on the state, and the mean over the tokens shrinks
+that further. The paper's 3e6 steps grow the representation out of it; budgets that fit a small
+machine do not, and the policy stays open-loop (m3l.evaluation.look). Each option attacks one link
+of that chain; every one is off by default, so the paper's network, its checkpoints and its config
+hashes are unchanged (docs/evidence/look_probes/ has the probes that chose among them):
+
+* ``feature_norm: running``: :class:`RunningNorm` on the pooled features, so that the heads see
+  their variation across states at unit scale, however small it is next to their mean.
+* ``modality_init_std``: the modality embedding drawn from N(0, s^2) instead of N(0, 1).
+* ``conv_scale``: a learned scalar on the early-conv outputs, initialised at the given value, so
+  that the state-dependent part of a token starts comparable to the embeddings.
+* ``pooling: attention``: :class:`AttentionPool`, a learned query instead of the token mean.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+FEATURE_NORM_WINDOW = 4096
+"""States over which :class:`RunningNorm`'s statistics average (past that, an exponential moving
+average with this horizon): a few rollouts at the CPU scale, an eighth of one at the paper's, long
+enough to be steady within an update, short enough to follow the encoder as it learns."""
+
+
+class RunningNorm(nn.Module):
+    """Centre and scale features by running per-dimension statistics, no gradient through them.
+
+    The statistics are buffers (saved in checkpoints, moved with the module) updated only while
+    ``tracking`` is on: the learner turns it on for its rollouts, so they are fixed during an update
+    (the ratio of PPO's first minibatch is exactly 1) and during evaluation. Until the first tracked
+    batch they are mean 0, variance 1: the identity. The gradient reaches the encoder scaled by
+    1/std, which is the point: the state-dependent part of the features is what the heads learn on.
+    ``eps`` is below the variances it meets (~1e-7 at initialisation) and above float32's rounding
+    of features of size ~1 (~1e-14 squared), so a constant dimension stays finite.
+    """
+
+    def __init__(self, dim: int, eps: float = 1e-10, window: int = FEATURE_NORM_WINDOW) -> None:
+        super().__init__()
+        self.eps, self.window, self.tracking = eps, window, False
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("var", torch.ones(dim))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        """Merge a batch's statistics (Chan et al.'s parallel update, the count capped at
+        ``window``); the first batch replaces the identity."""
+        x = x.detach().float()
+        b = x.shape[0]
+        mean, var = x.mean(0), x.var(0, unbiased=False)
+        n = float(self.count)
+        w = b / (n + b)
+        delta = mean - self.mean
+        self.var.copy_((1 - w) * self.var + w * var + w * (1 - w) * delta ** 2 if n else var)
+        self.mean.copy_(self.mean + w * delta if n else mean)
+        self.count.fill_(min(n + b, self.window))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.tracking:
+            self.update(x)
+        return (x - self.mean) / torch.sqrt(self.var + self.eps)
+
+
+class AttentionPool(nn.Module):
+    """softmax(z q / sqrt(d)) weighted sum of the tokens: one learned query instead of the mean,
+    so the policy can weight the few tokens that see the contact or the peg instead of averaging
+    them with the ~190 that see the table. The query starts at N(0, 1/d): nearly uniform weights,
+    i.e. close to the paper's mean at initialisation."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.query = nn.Parameter(torch.randn(dim) / math.sqrt(dim))
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        weights = torch.softmax(z @ self.query / math.sqrt(z.shape[-1]), dim=1)  # (B, N)
+        return (weights.unsqueeze(-1) * z).sum(1)
+
+
+__all__ = ["FEATURE_NORM_WINDOW", "AttentionPool", "RunningNorm"]

@@ -1,0 +1,134 @@
+"""The model block's remedies for blind features (m3l/models/remedies.py): each changes what it
+claims, and unset, the network, its random draws and the run's config are the paper's."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from conftest import TINY_MODEL
+from fakes import FakeVisuoTactileEnv
+from test_models import batch
+
+from m3l.envs import frame_stack
+from m3l.evaluation.look import relative_spread
+from m3l.models.network import NetworkConfig
+from m3l.models.policy import M3LPolicy
+from m3l.spec.load import parse_spec
+from m3l.spec.schema import REMEDY_KEYS, SpecError
+
+ENV = frame_stack(FakeVisuoTactileEnv(), 2)
+
+
+def policy(seed=0, **model):
+    torch.manual_seed(seed)
+    network = NetworkConfig({**TINY_MODEL, **model})
+    return M3LPolicy(ENV.observation_space, ENV.action_space, lambda _: 1e-4, network=network)
+
+
+def features(p, obs):
+    with torch.no_grad():
+        return p.extract_features(obs, p.features_extractor)
+
+
+def spec(**model):
+    return parse_spec({"experiment": "r", "tasks": ["fake"], "methods": ["m3l"], "seeds": [0],
+                       "model": {**TINY_MODEL, **model}})
+
+
+def test_unset_remedies_are_the_paper_network_and_config():
+    base, unset = policy(), policy(**dict.fromkeys(REMEDY_KEYS))
+    assert base.state_dict().keys() == unset.state_dict().keys()
+    assert all(torch.equal(v, unset.state_dict()[k]) for k, v in base.state_dict().items())
+    cfg = spec().runs()[0]
+    assert not set(REMEDY_KEYS) & set(cfg.to_dict()["model"])  # out of config.yaml and the hash
+    remedied = spec(feature_norm="running").runs()[0]
+    assert remedied.to_dict()["model"]["feature_norm"] == "running"
+    assert remedied.config_hash() != cfg.config_hash()
+
+
+def test_a_misspelt_remedy_names_the_field():
+    with pytest.raises(SpecError, match="pooling"):
+        spec(pooling="max")
+    with pytest.raises(SpecError, match="conv_scale"):
+        spec(conv_scale=-1.0)
+
+
+def test_running_feature_norm_standardises_with_statistics_it_does_not_differentiate():
+    obs = batch(ENV, n=64)
+    raw = features(policy(), obs)
+    p = policy(feature_norm="running")
+    norm = p.features_extractor.norm
+    assert torch.equal(features(p, obs), raw)  # untracked: the identity, mean 0 and variance 1
+    norm.tracking = True
+    features(p, obs)
+    norm.tracking = False
+    out = features(p, obs)
+    assert out.mean(0).abs().max() < 1e-3 and (out.std(0, unbiased=False) - 1).abs().max() < 0.05
+    assert relative_spread(raw.numpy()) < 0.1 < 1.0 < relative_spread(out.numpy())
+    assert {"features_extractor.norm.mean", "features_extractor.norm.var"} <= set(p.state_dict())
+    assert not any(b.requires_grad for b in norm.buffers())
+    before = norm.mean.clone()
+    p.evaluate_actions(obs, torch.zeros(64, 3))[0].sum().backward()  # an update: statistics fixed
+    assert torch.equal(norm.mean, before)
+
+
+def test_running_norm_merges_batches_as_one():
+    from m3l.models.remedies import RunningNorm
+
+    x = torch.randn(300, 4) * torch.tensor([1.0, 2.0, 0.1, 5.0]) + 3.0
+    norm = RunningNorm(4, window=10_000)
+    for part in x.split(70):
+        norm.update(part)
+    assert torch.allclose(norm.mean, x.mean(0), atol=1e-5)
+    assert torch.allclose(norm.var, x.var(0, unbiased=False), rtol=1e-4)
+
+
+def test_smaller_modality_init_makes_the_tokens_depend_more_on_the_state():
+    obs = batch(ENV, n=16)
+
+    def token_spread(p):
+        encoder = p.features_extractor.encoder
+        with torch.no_grad():
+            tokens = encoder.tokenize(encoder.split_obs(obs))
+        return relative_spread(torch.cat(list(tokens.values()), 1).flatten(1).numpy())
+
+    small = policy(modality_init_std=0.02)
+    assert small.features_extractor.encoder.modality.weight.std().item() == pytest.approx(0.02, rel=0.3)
+    assert token_spread(small) > 1.2 * token_spread(policy())
+
+
+def test_conv_scale_multiplies_the_early_conv_outputs_and_learns():
+    obs = batch(ENV, n=4)
+    base, scaled = policy(), policy(conv_scale=10.0)  # the same seed: the same weights, plus the scale
+    encoders = [p.features_extractor.encoder for p in (base, scaled)]
+    with torch.no_grad():
+        t0, t1 = (e.tokenize(e.split_obs(obs))["image"] for e in encoders)
+    shift = encoders[0].modality.weight[0] + encoders[0].pos
+    assert torch.allclose(t1 - shift, 10.0 * (t0 - shift), atol=1e-5)
+    scaled.evaluate_actions(obs, torch.zeros(4, 3))[0].sum().backward()
+    assert encoders[1].conv_scale.grad is not None and encoders[1].conv_scale.grad != 0
+
+
+def test_attention_pooling_starts_near_the_mean_and_learns_its_query():
+    obs = batch(ENV, n=8)
+    mean_pooled, p = features(policy(), obs), policy(pooling="attention")
+    attended = features(p, obs)
+    assert not torch.equal(attended, mean_pooled)
+    assert torch.nn.functional.cosine_similarity(attended, mean_pooled).min() > 0.9
+    p.evaluate_actions(obs, torch.zeros(8, 3))[0].sum().backward()
+    assert p.features_extractor.pools[0].query.grad.abs().sum() > 0
+
+
+def test_the_learner_tracks_the_norm_during_rollouts_only(tmp_path):
+    from m3l.runs.checkpoint import list_checkpoints, load_policy
+    from m3l.runs.train import train_run
+
+    cfg = parse_spec({"experiment": "r", "tasks": ["fake"], "methods": ["m3l"], "seeds": [0],
+                      "train": {"n_envs": 2, "rollout": 32, "batch_size": 16, "n_epochs": 1, "total_steps": 64,
+                                "checkpoint_every": 32, "torch_threads": 1},
+                      "model": {**TINY_MODEL, "feature_norm": "running"},
+                      "env": {"vec_env": "dummy", "max_episode_steps": 12}}).runs()[0]
+    train_run(cfg, tmp_path / "run", progress=False)
+    first, last = (load_policy(path)[0].features_extractor.norm for path in list_checkpoints(tmp_path / "run"))
+    assert 0 < float(first.count) < float(last.count)  # each rollout's states, and more of them
+    assert not last.tracking  # a loaded policy evaluates with fixed statistics
