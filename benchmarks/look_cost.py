@@ -12,6 +12,7 @@ the median ratio. Default spec: experiments/cpu_insertion.yaml (the CPU-scale in
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -37,19 +38,24 @@ def main(argv: list[str] | None = None) -> int:
         update={"total_steps": rollout, "checkpoint_every": rollout})})
     eval_cfg = spec.eval.model_copy(update={"episodes": args.episodes, "checkpoints": 1})
     seconds: dict[bool, list[float]] = {True: [], False: []}
+    cpu: dict[bool, list[float]] = {True: [], False: []}  # process time: less of the machine's load
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "run"
         train_run(cfg, run_dir, progress=False)
         for turn in range(args.turns):
             for look in (False, True):
-                t0 = time.perf_counter()
-                evaluate_run(cfg, run_dir, eval_cfg, log=open("/dev/null", "w"), look=look)  # noqa: SIM115
+                t0, c0 = time.perf_counter(), time.process_time()
+                with open(os.devnull, "w") as quiet:
+                    evaluate_run(cfg, run_dir, eval_cfg, log=quiet, look=look)
                 seconds[look].append(time.perf_counter() - t0)
-                print(f"turn {turn} look={look}: {seconds[look][-1]:.2f} s", file=sys.stderr)
-    ratio = statistics.median(a / b for a, b in zip(seconds[True], seconds[False]))
-    print(f"{cfg.task}, {args.episodes} episodes x {len(eval_cfg.conditions)} conditions: "
-          f"with look {statistics.median(seconds[True]):.2f} s, without {statistics.median(seconds[False]):.2f} s, "
-          f"median ratio {ratio:.3f}")
+                cpu[look].append(time.process_time() - c0)
+                print(f"turn {turn} look={look}: {seconds[look][-1]:.2f} s wall, {cpu[look][-1]:.2f} s CPU",
+                      file=sys.stderr)
+    for name, t in (("wall", seconds), ("CPU", cpu)):
+        ratio = statistics.median(a / b for a, b in zip(t[True], t[False]))
+        print(f"{cfg.task}, {args.episodes} episode(s) x {len(eval_cfg.conditions)} conditions, {name}: "
+              f"with look {statistics.median(t[True]):.2f} s, without {statistics.median(t[False]):.2f} s "
+              f"(medians of {args.turns}), median ratio of the turns {ratio:.3f}")
     return 0
 
 

@@ -34,6 +34,7 @@ from m3l.envs.insertion_oracle import InsertionOracle
 from m3l.evaluation.look import relative_spread, ridge_r2
 from m3l.runs.checkpoint import list_checkpoints, load_policy
 
+
 def probe(path: Path, episodes: int, steps: int) -> dict[str, float | list[float]]:
     policy, cfg = load_policy(path, "cpu")
     env = make_env(cfg.task, cfg, seed=0)

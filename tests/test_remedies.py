@@ -64,7 +64,7 @@ def test_running_feature_norm_standardises_with_statistics_it_does_not_different
     norm.tracking = False
     out = features(p, obs)
     assert out.mean(0).abs().max() < 1e-3 and (out.std(0, unbiased=False) - 1).abs().max() < 0.05
-    assert relative_spread(raw.numpy()) < 0.1 < 1.0 < relative_spread(out.numpy())
+    assert relative_spread(raw.numpy()) < 0.1 and relative_spread(out.numpy()) > 1.0
     assert {"features_extractor.norm.mean", "features_extractor.norm.var"} <= set(p.state_dict())
     assert not any(b.requires_grad for b in norm.buffers())
     before = norm.mean.clone()

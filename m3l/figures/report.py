@@ -139,9 +139,7 @@ def _train_log_identities(spec: Spec, results_root: str | Path) -> dict[Path, di
 def aggregate(spec: Spec, results_root: str | Path = "results") -> dict[str, Path]:
     """Write summary/robust/curves/auc CSVs of ``spec`` under results/<experiment>/."""
     from m3l.tables import aggregate as ag  # noqa: PLC0415
-    from m3l.tables import curves, robust  # noqa: PLC0415
-
-    from m3l.tables import look  # noqa: PLC0415
+    from m3l.tables import curves, look, robust  # noqa: PLC0415
 
     refuse_stale_runs(spec, results_root)
     rc, out_dir = spec.report, experiment_dir(spec, results_root)
