@@ -67,6 +67,7 @@ def test_running_feature_norm_standardises_with_statistics_it_does_not_different
     assert relative_spread(raw.numpy()) < 0.1 and relative_spread(out.numpy()) > 1.0
     assert {"features_extractor.norm.mean", "features_extractor.norm.var"} <= set(p.state_dict())
     assert not any(b.requires_grad for b in norm.buffers())
+    assert torch.allclose(p.features_extractor.pooled(out), raw, rtol=1e-5, atol=1e-6)  # what look measures
     before = norm.mean.clone()
     p.evaluate_actions(obs, torch.zeros(64, 3))[0].sum().backward()  # an update: statistics fixed
     assert torch.equal(norm.mean, before)

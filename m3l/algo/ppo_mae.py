@@ -258,7 +258,7 @@ class PPOMAE(PPO):
                 rep, rep_stats = self._rep_loss(sub.observations, shared, inputs)
         values, log_prob, entropy = policy.evaluate_features(features, actions)
         loss, stats = self._ppo_terms(values, log_prob, entropy, sub, sub.advantages, clip_range, clip_range_vf)
-        stats["feature_spread"] = feature_spread(features.detach())
+        stats["feature_spread"] = feature_spread(policy.features_extractor.pooled(features.detach()))
         if joint_rep:
             loss = loss + rep.float()
             stats.update(rep_loss=rep.detach(), **rep_stats)

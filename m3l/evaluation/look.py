@@ -170,6 +170,17 @@ class LookRecorder:
             v = policy.value_net(policy.mlp_extractor.forward_critic(f)).squeeze(-1)
         return v.cpu().numpy().astype(np.float64) * self.return_scale
 
+    def pooled(self, features: np.ndarray) -> np.ndarray:
+        """The features before a running norm (model.feature_norm), whose output has mean 0 and
+        unit spread by design: the spread and the probe measure what the encoder makes."""
+        import torch as th  # noqa: PLC0415
+
+        extractor = self.policy.features_extractor
+        if getattr(extractor, "norm", None) is None or not len(features):
+            return features
+        with th.inference_mode():
+            return extractor.pooled(th.as_tensor(features, dtype=th.float32)).double().numpy()
+
     def summary(self) -> dict[str, float | int]:
         """:data:`LOOK_FIELDS` over everything recorded since construction."""
         if len(self.features) != len(self.states) or len(self.means) != len(self.states):
@@ -179,6 +190,7 @@ class LookRecorder:
         std = np.exp(self.policy.log_std.detach().cpu().numpy().astype(np.float64))
         returns = np.concatenate(self.returns) if self.returns else np.empty(0)
         ev = explained_variance(self.values(f), returns) if len(returns) == len(f) and len(f) else math.nan
+        f = self.pooled(f)
         probe = math.nan
         known = [i for i, s in enumerate(self.states) if s is not None]
         if known:

@@ -91,6 +91,11 @@ class M3LExtractor(BaseFeaturesExtractor):
         features = torch.cat(pooled, dim=1)
         return features if self.norm is None else self.norm(features.float())
 
+    def pooled(self, features: torch.Tensor) -> torch.Tensor:
+        """The pooled features before a running norm (``model.feature_norm``), from its output:
+        what the encoder makes of the state, which the look diagnostics measure."""
+        return features if self.norm is None else self.norm.undo(features)
+
     # Set through M3LPolicy.amp_dtype. Autocast lives here, in the one call that every sb3 path
     # (forward, predict_values, get_distribution, evaluate_actions) makes, and ends here too.
     amp_dtype: torch.dtype | None = None

@@ -68,6 +68,11 @@ class RunningNorm(nn.Module):
             self.update(x)
         return (x - self.mean) / torch.sqrt(self.var + self.eps)
 
+    def undo(self, y: torch.Tensor) -> torch.Tensor:
+        """The features before the norm (its statistics as they are now): what the look
+        diagnostics measure, since standardised features have mean 0 and a spread of 1 by design."""
+        return y * torch.sqrt(self.var + self.eps) + self.mean
+
 
 class AttentionPool(nn.Module):
     """softmax(z q / sqrt(d)) weighted sum of the tokens: one learned query instead of the mean,
