@@ -8,6 +8,13 @@
 #   python -m m3l.run experiments/look_probes.yaml --stage all --yes
 #   python -m m3l.report experiments/look_probes.yaml --stage aggregate
 #
+# The second round, 4x the budget for the candidates the first one left (README there):
+#
+#   python -m m3l.run experiments/look_probes.yaml experiment=look_probes_2k train.total_steps=2048 \
+#       train.checkpoint_every=1024 eval.episodes=4 --run insertion/m3l/baseline/seed0 \
+#       --run insertion/m3l/conv_scale/seed0 --run insertion/m3l/feature_norm/seed0 \
+#       --run insertion/m3l/conv_scale_feature_norm/seed0 --stage all --yes
+#
 # Sizes, not the task, differ from cpu_insertion.yaml: 512 env steps (2 updates of 256), and
 # 100-step episodes so that two evaluation episodes fit a 2-minute probe.
 include: cpu_insertion.yaml
@@ -36,3 +43,4 @@ variants:
   modality_small: {model: {modality_init_std: 0.02}}
   conv_scale: {model: {conv_scale: 20.0}}
   attention_pool: {model: {pooling: attention}}
+  conv_scale_feature_norm: {model: {conv_scale: 20.0, feature_norm: running}}
