@@ -3,7 +3,9 @@
 # budget, each remedy as a variant against the paper's network (baseline). What is read is not
 # success (none is expected at 512 steps) but the look diagnostics of the evaluation
 # (eval.json's look, look.csv): do the features and the deterministic action vary across states?
-# Evidence: docs/evidence/look_probes/.
+# Evidence: docs/evidence/look_probes/. The first round also had modality_small
+# (model.modality_init_std: 0.02) and attention_pool (model.pooling: attention), options that
+# the probes did not support and that were removed after it (commit d326d00 has them).
 #
 #   python -m m3l.run experiments/look_probes.yaml --stage all --yes
 #   python -m m3l.report experiments/look_probes.yaml --stage aggregate
@@ -40,7 +42,5 @@ eval:
 variants:
   baseline: {}
   feature_norm: {model: {feature_norm: running}}
-  modality_small: {model: {modality_init_std: 0.02}}
   conv_scale: {model: {conv_scale: 20.0}}
-  attention_pool: {model: {pooling: attention}}
   conv_scale_feature_norm: {model: {conv_scale: 20.0, feature_norm: running}}

@@ -47,8 +47,8 @@ def test_unset_remedies_are_the_paper_network_and_config():
 
 
 def test_a_misspelt_remedy_names_the_field():
-    with pytest.raises(SpecError, match="pooling"):
-        spec(pooling="max")
+    with pytest.raises(SpecError, match="feature_norm"):
+        spec(feature_norm="batch")
     with pytest.raises(SpecError, match="conv_scale"):
         spec(conv_scale=-1.0)
 
@@ -84,20 +84,6 @@ def test_running_norm_merges_batches_as_one():
     assert torch.allclose(norm.var, x.var(0, unbiased=False), rtol=1e-4)
 
 
-def test_smaller_modality_init_makes_the_tokens_depend_more_on_the_state():
-    obs = batch(ENV, n=16)
-
-    def token_spread(p):
-        encoder = p.features_extractor.encoder
-        with torch.no_grad():
-            tokens = encoder.tokenize(encoder.split_obs(obs))
-        return relative_spread(torch.cat(list(tokens.values()), 1).flatten(1).numpy())
-
-    small = policy(modality_init_std=0.02)
-    assert small.features_extractor.encoder.modality.weight.std().item() == pytest.approx(0.02, rel=0.3)
-    assert token_spread(small) > 1.2 * token_spread(policy())
-
-
 def test_conv_scale_multiplies_the_early_conv_outputs_and_learns():
     obs = batch(ENV, n=4)
     base, scaled = policy(), policy(conv_scale=10.0)  # the same seed: the same weights, plus the scale
@@ -108,16 +94,6 @@ def test_conv_scale_multiplies_the_early_conv_outputs_and_learns():
     assert torch.allclose(t1 - shift, 10.0 * (t0 - shift), atol=1e-5)
     scaled.evaluate_actions(obs, torch.zeros(4, 3))[0].sum().backward()
     assert encoders[1].conv_scale.grad is not None and encoders[1].conv_scale.grad != 0
-
-
-def test_attention_pooling_starts_near_the_mean_and_learns_its_query():
-    obs = batch(ENV, n=8)
-    mean_pooled, p = features(policy(), obs), policy(pooling="attention")
-    attended = features(p, obs)
-    assert not torch.equal(attended, mean_pooled)
-    assert torch.nn.functional.cosine_similarity(attended, mean_pooled).min() > 0.9
-    p.evaluate_actions(obs, torch.zeros(8, 3))[0].sum().backward()
-    assert p.features_extractor.pools[0].query.grad.abs().sum() > 0
 
 
 def test_the_learner_tracks_the_norm_during_rollouts_only(tmp_path):

@@ -143,7 +143,6 @@ class MultimodalEncoder(nn.Module):
         depth: int = 4,
         heads: int = 4,
         mlp_dim: int = 512,
-        modality_init_std: float | None = None,
         conv_scale: float | None = None,
     ):
         super().__init__()
@@ -154,10 +153,8 @@ class MultimodalEncoder(nn.Module):
         self.modality = nn.Embedding(1 + num_tactile, dim)
         self.register_buffer("pos", sincos_2d(GRID, dim), persistent=False)
         self.transformer = Transformer(dim, depth, heads, mlp_dim)
-        # Remedies (m3l/models/remedies.py), applied after every default init so that, unset, the
-        # parameters, their RNG draws and the state dict are the paper's network's.
-        if modality_init_std is not None:
-            nn.init.normal_(self.modality.weight, std=modality_init_std)
+        # A remedy (m3l/models/remedies.py), made after every default init and drawing no random
+        # number, so that unset the parameters and the state dict are the paper's network's.
         self.conv_scale = None if conv_scale is None else nn.Parameter(torch.tensor(float(conv_scale)))
 
     @property

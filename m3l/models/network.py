@@ -44,19 +44,9 @@ class NetworkConfig:
         return self.model.get("feature_norm") or "none"
 
     @property
-    def modality_init_std(self) -> float | None:
-        """The modality embedding's init std; None: N(0, 1), PyTorch's and the release's."""
-        return self.model.get("modality_init_std")
-
-    @property
     def conv_scale(self) -> float | None:
         """Init of a learned scalar on the early-conv outputs; None: no such parameter."""
         return self.model.get("conv_scale")
-
-    @property
-    def pooling(self) -> Literal["mean", "attention"]:
-        """How the policy's tokens become one vector: their mean (paper) or AttentionPool."""
-        return self.model.get("pooling") or "mean"
 
 
 __all__ = ["NetworkConfig", "RecLoss"]

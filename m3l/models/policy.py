@@ -19,7 +19,7 @@ from torch import nn
 from m3l.models.encoder import MultimodalEncoder, Transformer, attention_groups
 from m3l.models.mae import MAE
 from m3l.models.network import NetworkConfig
-from m3l.models.remedies import AttentionPool, RunningNorm
+from m3l.models.remedies import RunningNorm
 
 
 def _num_tactile(space: spaces.Dict) -> int:
@@ -51,7 +51,7 @@ class M3LExtractor(BaseFeaturesExtractor):
         frame_stack = observation_space["image"].shape[0]
         encoder = MultimodalEncoder(
             _num_tactile(observation_space), frame_stack, dim, model["depth"], model["heads"], model["mlp_dim"],
-            network.modality_init_std, network.conv_scale,
+            network.conv_scale,
         )
         self.mae = MAE(
             encoder, model["decoder_dim"], model["decoder_depth"], model["decoder_heads"],
@@ -63,10 +63,7 @@ class M3LExtractor(BaseFeaturesExtractor):
         self.add_module("heads", nn.ModuleList([layer(), layer()] if network.separate_actor_critic else [layer()]))
         self.streams = encoder.streams if network.policy_streams == "all" else ["image"]
         self.groups = attention_groups(self.streams, network.attention)
-        # Remedies (m3l/models/remedies.py), built last: unset, they draw no random numbers and
-        # add nothing to the state dict.
-        layers = len(self.policy_transformers)
-        self.pools = nn.ModuleList(AttentionPool(dim) for _ in range(layers)) if network.pooling == "attention" else None
+        # A remedy (m3l/models/remedies.py), built last: unset, it adds nothing to the state dict.
         self.norm = RunningNorm(self.features_dim) if network.feature_norm == "running" else None
 
     @property
@@ -84,11 +81,7 @@ class M3LExtractor(BaseFeaturesExtractor):
 
     def features_from_tokens(self, tokens: dict[str, torch.Tensor]) -> torch.Tensor:
         z = self.encode(tokens)
-        if self.pools is None:
-            pooled = [layer(z).mean(dim=1) for layer in self.policy_transformers]
-        else:
-            pooled = [pool(layer(z)) for layer, pool in zip(self.policy_transformers, self.pools, strict=True)]
-        features = torch.cat(pooled, dim=1)
+        features = torch.cat([layer(z).mean(dim=1) for layer in self.policy_transformers], dim=1)
         return features if self.norm is None else self.norm(features.float())
 
     def pooled(self, features: torch.Tensor) -> torch.Tensor:

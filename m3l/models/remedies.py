@@ -11,15 +11,15 @@ hashes are unchanged (docs/evidence/look_probes/ has the probes that chose among
 
 * ``feature_norm: running``: :class:`RunningNorm` on the pooled features, so that the heads see
   their variation across states at unit scale, however small it is next to their mean.
-* ``modality_init_std``: the modality embedding drawn from N(0, s^2) instead of N(0, 1).
 * ``conv_scale``: a learned scalar on the early-conv outputs, initialised at the given value, so
   that the state-dependent part of a token starts comparable to the embeddings.
-* ``pooling: attention``: :class:`AttentionPool`, a learned query instead of the token mean.
+
+Two more candidates were probed and dropped (docs/evidence/look_probes/): a smaller init of the
+modality embedding (the sin-cos positions, not the embedding, dominate the token) and attention
+pooling with a learned query (at initialisation it is the mean, and 512 steps did not move it).
 """
 
 from __future__ import annotations
-
-import math
 
 import torch
 from torch import nn
@@ -74,19 +74,4 @@ class RunningNorm(nn.Module):
         return y * torch.sqrt(self.var + self.eps) + self.mean
 
 
-class AttentionPool(nn.Module):
-    """softmax(z q / sqrt(d)) weighted sum of the tokens: one learned query instead of the mean,
-    so the policy can weight the few tokens that see the contact or the peg instead of averaging
-    them with the ~190 that see the table. The query starts at N(0, 1/d): nearly uniform weights,
-    i.e. close to the paper's mean at initialisation."""
-
-    def __init__(self, dim: int) -> None:
-        super().__init__()
-        self.query = nn.Parameter(torch.randn(dim) / math.sqrt(dim))
-
-    def forward(self, z: torch.Tensor) -> torch.Tensor:
-        weights = torch.softmax(z @ self.query / math.sqrt(z.shape[-1]), dim=1)  # (B, N)
-        return (weights.unsqueeze(-1) * z).sum(1)
-
-
-__all__ = ["FEATURE_NORM_WINDOW", "AttentionPool", "RunningNorm"]
+__all__ = ["FEATURE_NORM_WINDOW", "RunningNorm"]

@@ -130,12 +130,8 @@ class ModelConfig(Strict):
     # the paper's network and stays out of the run's config and hash (REMEDY_KEYS).
     feature_norm: Literal["running"] | None = Field(
         None, description="running: standardise the pooled policy features by running statistics")
-    modality_init_std: float | None = Field(
-        None, gt=0, description="init std of the modality embedding; None: N(0, 1) as the paper")
     conv_scale: float | None = Field(
         None, gt=0, description="a learned scale on the early-conv outputs, initialised at this value")
-    pooling: Literal["attention"] | None = Field(
-        None, description="attention: a learned query pools the policy's tokens; None: their mean")
 
     @model_validator(mode="after")
     def _shapes(self) -> ModelConfig:
@@ -168,7 +164,7 @@ TASK_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
-REMEDY_KEYS: tuple[str, ...] = ("feature_norm", "modality_init_std", "conv_scale", "pooling")
+REMEDY_KEYS: tuple[str, ...] = ("feature_norm", "conv_scale")
 """The model block's remedy options: dumped and hashed only when set."""
 
 
