@@ -38,6 +38,7 @@ from m3l.evaluation.evaluate import (
     EvalError,
     evaluate_spec,
 )
+from m3l.files import fault_exit
 from m3l.runs.calibration import CalibrationError
 from m3l.runs.cost import (
     EXIT_COST,
@@ -93,6 +94,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command; a damaged file or a refused write ends it with one line (:func:`m3l.files.fault_exit`)."""
+    try:
+        return _main(argv)
+    except (OSError, ValueError) as err:
+        code = fault_exit(err)
+        if code is None:
+            raise
+        return code
+
+
+def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_intermixed_args(argv)
     try:
         spec = load_spec(args.spec, args.overrides)

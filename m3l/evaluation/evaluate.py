@@ -40,7 +40,6 @@ import datetime
 import hashlib
 import importlib.metadata
 import io
-import json
 import platform
 import subprocess
 import sys
@@ -55,6 +54,7 @@ from m3l.atomic import atomic_write_json, atomic_write_text
 from m3l.catalog import get_task
 from m3l.evaluation import video
 from m3l.evaluation.protocol import EVAL_PRECISION, EvalError, Played, Protocol
+from m3l.files import DamagedFileError, fault_exit, read_json
 from m3l.runs.checkpoint import EXIT_UNUSABLE
 from m3l.runs.device import DeviceError, resolve_device
 from m3l.runs.rundir import RunDir
@@ -201,7 +201,11 @@ def _up_to_date(run_dir: Path, cfg: RunConfig, eval_cfg: EvalConfig) -> bool:
     prov = run.eval_json
     if not (prov.exists() and run.eval_csv.exists()):
         return False
-    data = json.loads(prov.read_text())
+    try:
+        data = read_json(prov, "it is rewritten by this evaluation")
+    except DamagedFileError as err:  # provenance of a whole, atomically written file: redo it
+        print(f"warning: {err}", file=sys.stderr)
+        return False
     return data.get("config_hash") == cfg.config_hash() and data.get("eval_hash") == eval_cfg.config_hash()
 
 
@@ -256,6 +260,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command; a damaged file or a refused write ends it with one line (:func:`m3l.files.fault_exit`)."""
+    try:
+        return _main(argv)
+    except (OSError, ValueError) as err:
+        code = fault_exit(err)
+        if code is None:
+            raise
+        return code
+
+
+def _main(argv: list[str] | None) -> int:
     parser = argparse.ArgumentParser(prog="python -m m3l.evaluate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_spec_arguments(parser)

@@ -31,11 +31,13 @@ Every plot is a function of the CSVs above, so figures can be restyled without r
 from __future__ import annotations
 
 import argparse
+import io
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from m3l.catalog import ENV_FIGURE_NAMES, RESULT_FIGURE_TABLES, RESULT_FIGURES
+from m3l.files import DamagedFileError, fault_exit, validated_csv_text
 from m3l.runs.checkpoint import list_checkpoints
 from m3l.runs.rundir import RunDir
 from m3l.spec.load import add_spec_arguments, load_spec
@@ -149,7 +151,12 @@ def _read(path: Path) -> pd.DataFrame:
 
     if not path.is_file():
         raise ReportError(f"{path} does not exist; run python -m m3l.report SPEC --stage aggregate first")
-    df = pd.read_csv(path, dtype={"variant": str})  # a variant named 007 stays 007
+    try:
+        text = validated_csv_text(path, {}, append_only=False,
+                                  fix="rerun python -m m3l.report SPEC --stage aggregate: it rewrites the tables")
+    except DamagedFileError as err:
+        raise ReportError(str(err)) from None
+    df = pd.read_csv(io.StringIO(text), dtype={"variant": str})  # a variant named 007 stays 007
     if "frame_stack" in df:
         df["frame_stack"] = df["frame_stack"].astype("Int64")
     return df
@@ -266,6 +273,17 @@ def report(spec_path: str | Path, results_root: str | Path = "results", out_dir:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command; a damaged file or a refused write ends it with one line (:func:`m3l.files.fault_exit`)."""
+    try:
+        return _main(argv)
+    except (OSError, ValueError) as err:
+        code = fault_exit(err)
+        if code is None:
+            raise
+        return code
+
+
+def _main(argv: list[str] | None) -> int:
 
     parser = argparse.ArgumentParser(prog="python -m m3l.report", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import io
 import pickle
 import pickletools
 import random
@@ -40,7 +41,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from m3l.atomic import atomic_write_bytes
+from m3l.atomic import atomic_write_bytes, make_dirs
 from m3l.methods import get_method
 from m3l.models.network import NetworkConfig
 from m3l.models.policy import M3LPolicy
@@ -132,14 +133,19 @@ def checkpoint_path(run_dir: str | Path, step: int) -> Path:
 
 
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
+    """Write ``payload`` to ``path`` atomically. It is serialised in memory first, so that its size
+    is known: a full disk is then named with the free space and the size needed
+    (:class:`m3l.atomic.WriteFailed`), not as torch's zip writer's ``unexpected pos``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_dirs(path.parent)
     payload = {**payload, "format": FORMAT, "complete": True}
     missing = [k for k in REQUIRED if k not in payload]
     if missing:
         raise CheckpointError(f"checkpoint payload lacks {missing}")
-    safe = _encode(payload)
-    atomic_write_bytes(path, lambda f: torch.save(safe, f))
+    buffer = io.BytesIO()
+    torch.save(_encode(payload), buffer)
+    data = buffer.getbuffer()
+    atomic_write_bytes(path, lambda f: f.write(data), size=data.nbytes)
     return path
 
 

@@ -15,15 +15,12 @@ is written last. What a checkpoint holds is :func:`m3l.runs.checkpoint.capture`'
 
 from __future__ import annotations
 
-import contextlib
-import csv
 import datetime
-import json
 import math
 import os
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,8 +37,10 @@ from tqdm.auto import tqdm
 from m3l.algo import PPOMAE, CompactDictRolloutBuffer
 from m3l.atomic import atomic_write_json, atomic_write_text
 from m3l.envs.factory import make_vec_env
+from m3l.files import read_json, read_yaml
 from m3l.methods import get_method
 from m3l.models.policy import M3LPolicy
+from m3l.runs import trainlog
 from m3l.runs.checkpoint import (
     capture,
     latest_valid_checkpoint,
@@ -144,7 +143,7 @@ def stored_config_differences(cfg: RunConfig, run_dir: str | os.PathLike[str]) -
     config_file = RunDir(run_dir).config
     if not config_file.is_file():
         return []
-    stored = yaml.safe_load(config_file.read_text()) or {}
+    stored = read_yaml(config_file, CONFIG_FIX)
     for key in RECORD_KEYS:  # what the trainer records about a run, not what defines it
         stored.pop(key, None)
     return diff_configs(resolve_stored(stored), cfg.to_dict())
@@ -177,7 +176,7 @@ def record_device(run_dir: str | os.PathLike[str], info: dict[str, Any], step: i
     run resumed elsewhere (another node, another torch) gets a new entry rather than a silent edit.
     """
     config_file = RunDir(run_dir).config
-    stored = yaml.safe_load(config_file.read_text()) or {}
+    stored = read_yaml(config_file, CONFIG_FIX)
     used = list(stored.get("devices_used") or [])
     if used and {k: v for k, v in used[-1].items() if k != "from_step"} == info:
         return
@@ -185,14 +184,9 @@ def record_device(run_dir: str | os.PathLike[str], info: dict[str, Any], step: i
     atomic_write_text(config_file, yaml.safe_dump(stored, sort_keys=False))
 
 
-def _truncate_log(path: Path, max_step: int) -> None:
-    """Drop log rows written after the checkpoint being resumed: those steps are redone."""
-    if not path.exists():
-        return
-    with open(path, newline="") as f:
-        rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) <= max_step]
-    lines = [",".join(LOG_COLUMNS)] + [",".join(r.get(c, "") for c in LOG_COLUMNS) for r in rows]
-    atomic_write_text(path, "\n".join(lines) + "\n")
+CONFIG_FIX = ("the trainer writes it once, whole; delete it to bind the directory to the spec's config "
+              "again (checkpoints of any other config are skipped on resume)")
+DONE_FIX = "delete it and rerun: training resumes from the newest checkpoint and writes it again"
 
 
 # --- resumption -------------------------------------------------------------------------------------
@@ -260,27 +254,6 @@ def _log_row(model: PPOMAE, iteration: int, steps: int, rollout_s: float, update
     }
 
 
-@contextlib.contextmanager
-def _train_log(path: Path, resumed_at: int) -> Iterator[Callable[[dict[str, Any]], None]]:
-    """train_log.csv open for appending, as a function that writes one row and fsyncs it.
-
-    Rows after ``resumed_at`` (the step resumed from, 0 for a fresh start: no row has 0 env
-    steps) are dropped first, since those steps are redone; the header is written once."""
-    _truncate_log(path, resumed_at)
-    new = not path.exists()
-    with open(path, "a", newline="") as log_file:
-        writer = csv.DictWriter(log_file, LOG_COLUMNS)
-        if new:
-            writer.writeheader()
-
-        def write(row: dict[str, Any]) -> None:
-            writer.writerow(row)
-            log_file.flush()
-            os.fsync(log_file.fileno())
-
-        yield write
-
-
 @dataclass
 class _Checkpoints:
     """The one way a run saves its learning state: at each ``checkpoint_every`` boundary it
@@ -311,7 +284,7 @@ def _learn(cfg: RunConfig, run_dir: RunDir, model: PPOMAE, env: VecNormalize, lo
     callback.on_training_start(locals(), globals())
     checkpoints = _Checkpoints(cfg, run_dir, model, env, last=model.num_timesteps)
     first_step, start = model.num_timesteps, time.time()
-    with _train_log(run_dir.train_log, first_step) as write_row:
+    with trainlog.appender(run_dir.train_log, first_step, LOG_COLUMNS) as write_row:
         while model.num_timesteps < total:
             before = model.num_timesteps
             rollout_s = _collect(model, callback)
@@ -364,7 +337,7 @@ def train_run(cfg: RunConfig, run_dir: str | os.PathLike[str], progress: bool = 
     device = resolve_device(cfg.train.device, "train.device")  # before anything is created
     run_dir = RunDir(prepare_run_dir(cfg, run_dir))
     if run_dir.is_done:
-        return json.loads(run_dir.done.read_text())
+        return read_json(run_dir.done, DONE_FIX)
     if cfg.train.torch_threads:
         th.set_num_threads(cfg.train.torch_threads)
     device_info = describe_device(device, cfg.train.device, precision(cfg))

@@ -15,6 +15,7 @@ error.
 
 from __future__ import annotations
 
+import io
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -24,6 +25,7 @@ import pandas as pd
 
 from m3l.atomic import atomic_write_text
 from m3l.catalog import CONDITIONS, TASKS
+from m3l.files import DamagedFileError, validated_csv_text
 from m3l.methods import METHODS  # its order is the methods' order in every table
 from m3l.runs.rundir import RunDir
 
@@ -84,15 +86,20 @@ def load_eval(
     return df
 
 
-def _read_csv(path: Path) -> pd.DataFrame:
-    try:
-        return pd.read_csv(path)
-    except pd.errors.EmptyDataError as err:  # a run killed before writing its header
-        raise ValueError(f"{path}: empty file") from err
+EVAL_FIX = "rerun the evaluation of that run (python -m m3l.evaluate SPEC --run ID): it rewrites eval.csv whole"
+LOG_FIX = "repair or delete that row (the trainer only appends whole rows)"
+
+
+def _read_csv(path: Path, required: dict[str, str], *, append_only: bool, fix: str) -> pd.DataFrame:
+    """``path`` validated row by row (:mod:`m3l.files`), then parsed by pandas."""
+    text = validated_csv_text(path, required, append_only=append_only, fix=fix)
+    if not text:  # an append-only log killed before its header reached the disk
+        raise DamagedFileError(path, None, "empty file (a run killed before its first row)", fix)
+    return pd.read_csv(io.StringIO(text))
 
 
 def _read_eval_file(path: Path, explicit: dict | None = None) -> pd.DataFrame:
-    df = _read_csv(path)
+    df = _read_csv(path, EVAL_COLUMNS, append_only=False, fix=EVAL_FIX)
     require_columns(df, EVAL_COLUMNS, path)
     df = df.copy()
     for key, value in (explicit or {}).items():
@@ -174,7 +181,7 @@ def load_train_logs(
 
 
 def _read_train_log(path: Path, explicit: dict) -> pd.DataFrame:
-    df = _read_csv(path)
+    df = _read_csv(path, dict.fromkeys(TRAIN_LOG_COLUMNS, "float"), append_only=True, fix=LOG_FIX)
     require_columns(df, TRAIN_LOG_COLUMNS, path)
     ident = {**_identity_from_columns(df, path), **explicit}
     missing = [k for k in RUN_ID_COLUMNS if k not in ident]
