@@ -3,9 +3,8 @@
 The loop is sb3's ``learn()`` unrolled (``_setup_learn``, then collect_rollouts / train) so that
 checkpoints land between a ``train()`` and the next rollout: the only moment at which the rollout
 buffer is empty and the whole learning state is the model, its optimizers, VecNormalize and the
-RNGs. Env simulator states are not saved; a resumed run starts fresh episodes from env seeds
-derived from (seed, step), so it continues the same experiment but is not bit-identical to an
-uninterrupted one.
+RNGs, plus each env's half-finished episode, which a resume replays (:mod:`m3l.runs.resume`), so
+that a resumed run is the uninterrupted one (docs/reliability.md#exact-resume says what differs).
 
 :func:`train_run` reads as its phases: resume (:func:`_resume`), then per iteration collect,
 update, log (train_log.csv, fsynced row by row, and the tracking sinks), checkpoint
@@ -36,7 +35,6 @@ from tqdm.auto import tqdm
 
 from m3l.algo import PPOMAE, CompactDictRolloutBuffer
 from m3l.atomic import atomic_write_json, atomic_write_text
-from m3l.envs.factory import make_vec_env
 from m3l.files import read_json, read_yaml
 from m3l.methods import get_method
 from m3l.models.policy import M3LPolicy
@@ -50,6 +48,7 @@ from m3l.runs.checkpoint import (
 )
 from m3l.runs.device import describe_device, resolve_device, startup_line
 from m3l.runs.progress import StepProgress, report, say
+from m3l.runs.resume import capture_envs, make_recording_vec_env, restore_envs
 from m3l.runs.rundir import RunDir
 from m3l.runs.tracking import log_iteration, make_logger
 from m3l.runs.workers import close_envs, sigint_blocked
@@ -124,7 +123,7 @@ def build_model(cfg: RunConfig, env: Any, device: th.device | None = None) -> PP
 def make_training_env(cfg: RunConfig) -> VecNormalize:
     """Parallel envs + reward normalisation exactly as the release (norm_obs False)."""
     with sigint_blocked():
-        venv = make_vec_env(cfg.task, cfg, cfg.seed, "train", cfg.train.n_envs)
+        venv = make_recording_vec_env(cfg.task, cfg, cfg.seed, cfg.train.n_envs)
     return VecNormalize(venv, norm_obs=False, norm_reward=cfg.train.normalize_reward, gamma=cfg.train.gamma)
 
 
@@ -206,20 +205,22 @@ def _mean(values: Any) -> float:
 
 # --- the phases of one iteration: collect, update, log, checkpoint, report, stop --------------------
 
-def _resume(cfg: RunConfig, run_dir: RunDir, model: PPOMAE, env: VecNormalize) -> tuple[int, Path | None]:
+def _resume(cfg: RunConfig, run_dir: RunDir, model: PPOMAE,
+            env: VecNormalize) -> tuple[int, Path | None, dict[str, Any] | None]:
     """The learning state of the newest valid checkpoint, if there is one; then the env seeds.
-    Returns the iteration reached and the checkpoint resumed from (None for a fresh start)."""
-    iteration, resumed_from = 0, None
+    Returns the iteration reached, the checkpoint resumed from (None for a fresh start) and its
+    envs' episodes to replay (None where it has none: a fresh start or an older checkpoint)."""
+    iteration, resumed_from, episodes = 0, None, None
     found = latest_valid_checkpoint(run_dir, cfg.config_hash())
     if found is not None:
         resumed_from, payload = found
-        iteration = restore(model, env, payload)
+        iteration, episodes = restore(model, env, payload), payload.get("envs")
         say(f"{cfg.run_id}: resuming from step {model.num_timesteps:,} ({resumed_from})")
     # Env i resets with base + i; the base is derived rather than the bare seed so that run
     # seeds never share env streams (seed 0's env 1 == seed 1's env 0 with seed + rank), and
     # it moves with the step so that a resumed run does not replay its first episodes.
     env.seed(derived_seed(cfg.seed, 3, model.num_timesteps))
-    return iteration, resumed_from
+    return iteration, resumed_from, episodes
 
 
 def _collect(model: PPOMAE, callback: BaseCallback) -> float | None:
@@ -272,15 +273,19 @@ class _Checkpoints:
     def save(self, iteration: int) -> None:
         steps = self.model.num_timesteps
         if steps != self.last:
-            save_checkpoint(self.run_dir.checkpoint(steps), capture(self.model, self.env, self.cfg, iteration))
+            payload = {**capture(self.model, self.env, self.cfg, iteration),
+                       "envs": capture_envs(self.model, self.env)}
+            save_checkpoint(self.run_dir.checkpoint(steps), payload)
             self.last = steps
 
 
 def _learn(cfg: RunConfig, run_dir: RunDir, model: PPOMAE, env: VecNormalize, logger: Any, bar: tqdm,
-           iteration: int, stop: Callable[[], bool] | None) -> None:
+           iteration: int, stop: Callable[[], bool] | None, episodes: dict[str, Any] | None) -> None:
     """Iterate until ``total_steps``: sb3's ``learn()`` unrolled (see the module docstring)."""
     total = cfg.train.total_steps
     _, callback = model._setup_learn(total - model.num_timesteps, StepProgress(bar), reset_num_timesteps=False)
+    if episodes is not None:  # the envs where the checkpoint left them, instead of _setup_learn's reset
+        restore_envs(model, env, episodes)
     callback.on_training_start(locals(), globals())
     checkpoints = _Checkpoints(cfg, run_dir, model, env, last=model.num_timesteps)
     first_step, start = model.num_timesteps, time.time()
@@ -348,13 +353,13 @@ def train_run(cfg: RunConfig, run_dir: str | os.PathLike[str], progress: bool = 
     interrupted = False
     try:
         model = build_model(cfg, env, device)
-        iteration, resumed_from = _resume(cfg, run_dir, model, env)
+        iteration, resumed_from, episodes = _resume(cfg, run_dir, model, env)
         record_device(run_dir, device_info, model.num_timesteps)
         logger = make_logger(cfg, run_dir, logging, model.num_timesteps if resumed_from else None)
         model.set_logger(logger)
         bar = tqdm(total=cfg.train.total_steps, initial=model.num_timesteps, desc=cfg.run_id, unit="step",
                    disable=not progress, dynamic_ncols=True)
-        _learn(cfg, run_dir, model, env, logger, bar, iteration, stop)
+        _learn(cfg, run_dir, model, env, logger, bar, iteration, stop, episodes)
         return _finish(cfg, run_dir, model, resumed_from)
     except KeyboardInterrupt:
         interrupted = True
