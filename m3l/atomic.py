@@ -49,7 +49,7 @@ def _size(n: float) -> str:
 
 def _free(path: Path) -> str:
     for parent in (path, *path.parents):  # the nearest folder that exists
-        if parent.exists():
+        if parent.is_dir():
             try:
                 return f"{_size(shutil.disk_usage(parent).free)} free on {parent}"
             except OSError:

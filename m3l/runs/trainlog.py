@@ -49,7 +49,7 @@ def appender(path: Path, resumed_at: int, columns: Sequence[str]) -> Iterator[Ca
         log_file = open(path, "a", newline="")  # noqa: SIM115 (held open across the run's rows)
     except OSError as err:
         _raise_diagnosed(path, err)
-    with log_file:
+    try:
         writer = csv.DictWriter(log_file, columns)
 
         def write(row: dict[str, Any]) -> None:
@@ -66,6 +66,9 @@ def appender(path: Path, resumed_at: int, columns: Sequence[str]) -> Iterator[Ca
             except OSError as err:
                 _raise_diagnosed(path, err)
         yield write
+    finally:
+        with contextlib.suppress(OSError):  # a row the disk refused must not fail the close again
+            log_file.close()
 
 
 def _raise_diagnosed(path: Path, err: OSError) -> None:

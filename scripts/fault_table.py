@@ -1,0 +1,641 @@
+"""Inject the faults a cluster run meets, at each stage, and write the table: docs/reliability.md.
+
+``python scripts/fault_table.py [--out docs/reliability.md] [--only NAME ...]``
+
+Every injection runs on a copy of one tiny, finished pipeline (the test-only fake task, in-process
+envs: seconds per injection): trained, evaluated, aggregated, claims and figures written. Each
+fault is injected, the stage's own command is run (``m3l.run``, ``m3l.evaluate``, ``m3l.report``,
+in this process, stderr captured), the fault is undone (space freed, permission given back, the
+damaged file deleted or repaired as the message says) and the command is run again. Outcomes:
+
+* **survived**: the first run completes (exit 0) and its outputs are whole;
+* **diagnosed**: it stops with a non-zero exit and exactly one ``error:`` line that names the
+  file and the fault, with no traceback; the rerun after the fix named completes;
+* **lost**: finished things missing at the end (train_log rows, checkpoints, eval rows, tables):
+  must be 0 in every row.
+
+tests/test_faults.py runs each injection as a test; this script also writes the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import errno
+import fcntl
+import io
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from collections import namedtuple
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
+from fakes import register_fake_tasks  # noqa: E402
+
+register_fake_tasks()
+
+from m3l import atomic  # noqa: E402
+from m3l.figures import report as report_command  # noqa: E402
+from m3l.run import main as run_command  # noqa: E402
+from m3l.runs import trainlog  # noqa: E402
+from m3l.runs.rundir import RunDir  # noqa: E402
+
+TINY_MODEL = {"dim": 16, "depth": 1, "heads": 2, "mlp_dim": 32, "decoder_dim": 16, "decoder_depth": 1,
+              "decoder_heads": 2, "decoder_mlp_dim": 32, "policy_layers": 1, "net_arch": [16, 16]}
+SPEC = {
+    "experiment": "faults", "tasks": ["fake"], "methods": ["m3l"], "seeds": [0],
+    "train": {"n_envs": 2, "rollout": 32, "batch_size": 16, "n_epochs": 1, "total_steps": 128,
+              "checkpoint_every": 32, "torch_threads": 1},
+    "model": TINY_MODEL, "env": {"vec_env": "dummy", "max_episode_steps": 12},
+    "eval": {"checkpoints": 2, "episodes": 2},
+    "report": {"env_figures": [], "bootstrap_reps": 20, "curve_bins": 4, "mae": {"samples": 2}},
+}
+STEPS = list(range(32, 129, 32))  # the log rows and checkpoints of the finished run
+STAGES = ("train", "evaluate", "aggregate", "claims", "figures", "cost estimate")
+
+
+@dataclass
+class Outcome:
+    fault: str
+    stage: str
+    survived: bool
+    diagnosed: bool
+    lost: int
+    said: str  # the warning or error line the command printed
+
+
+@dataclass
+class Tree:
+    """A copy of the finished pipeline."""
+
+    root: Path
+
+    @property
+    def spec(self) -> Path:
+        return self.root / "spec.yaml"
+
+    @property
+    def results(self) -> Path:
+        return self.root / "results"
+
+    @property
+    def run(self) -> RunDir:
+        return RunDir(self.results / "faults" / "fake" / "m3l" / "seed0")
+
+    @property
+    def tables(self) -> Path:
+        return self.results / "faults"
+
+    def train(self) -> tuple[int, str]:
+        return cli(run_command, [str(self.spec), "--results-root", str(self.results), "--no-progress"])
+
+    def evaluate(self, *extra: str) -> tuple[int, str]:
+        return cli(run_command, [str(self.spec), "--stage", "eval", "--results-root", str(self.results), *extra])
+
+    def report(self, stage: str) -> tuple[int, str]:
+        return cli(report_command.main, [str(self.spec), "--results-root", str(self.results),
+                                         "--figures-dir", str(self.root / "figures"), "--stage", stage])
+
+    def unfinish(self, keep: int = 2) -> None:
+        """Back to a run killed after its ``keep``-th checkpoint: the later ones, done.json and the
+        rows after it gone (what a kill leaves)."""
+        self.run.done.unlink()
+        for path in self.run.checkpoint_files()[keep:]:
+            path.unlink()
+        lines = self.run.train_log.read_text().splitlines(keepends=True)
+        self.run.train_log.write_text("".join(lines[: keep + 1]))
+
+
+def build(where: Path) -> Tree:
+    """The finished pipeline every injection starts from (built once, copied per injection)."""
+    tree = Tree(where)
+    where.mkdir(parents=True, exist_ok=True)
+    tree.spec.write_text(yaml.safe_dump(SPEC))
+    for step in (tree.train, tree.evaluate, lambda: tree.report("all")):
+        code, said = step()
+        if code != 0:
+            raise RuntimeError(f"the pipeline the injections start from failed: {said[-2000:]}")
+    return tree
+
+
+def cli(main: Callable[[list[str]], int], argv: list[str]) -> tuple[int, str]:
+    """Run a command's ``main`` here; its exit code and what it printed on stderr (warnings too)."""
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()), \
+            warnings.catch_warnings():
+        warnings.simplefilter("always")
+        warnings.showwarning = lambda m, c, f, n, *a, **k: print(f"warning: {m}", file=sys.stderr)
+        try:
+            code = main(argv)
+        except Exception as exc:  # noqa: BLE001 (a traceback is an outcome: neither survived nor diagnosed)
+            print(f"Traceback: {type(exc).__name__}: {exc}", file=sys.stderr)
+            code = -1
+    return code, err.getvalue()
+
+
+# --- what is whole, what was lost --------------------------------------------------------------
+
+def lost_training(tree: Tree) -> int:
+    """Rows and checkpoints of the finished run that are missing or doubled, plus a missing done.json."""
+    import csv  # noqa: PLC0415
+
+    with open(tree.run.train_log, newline="") as f:
+        steps = [int(r["env_steps"]) for r in csv.DictReader(f)]
+    kept = [RunDir.step_of(p) for p in tree.run.checkpoint_files()]
+    return (len(set(STEPS) ^ set(steps)) + len(steps) - len(set(steps)) + len(set(STEPS) ^ set(kept))
+            + (not tree.run.is_done))
+
+
+def lost_eval(tree: Tree) -> int:
+    expected = 2 * 2 * 2  # checkpoints x conditions x episodes
+    try:
+        return abs(expected - len(pd.read_csv(tree.run.eval_csv)))
+    except (OSError, ValueError):
+        return expected
+
+
+def lost_tables(tree: Tree) -> int:
+    names = ("summary.csv", "robust.csv", "curves.csv", "auc.csv", "claims.md")
+    return sum(not (tree.tables / n).is_file() for n in names)
+
+
+def error_line(said: str, *needles: str) -> bool:
+    """Exactly one ``error:`` line, naming every needle, and no traceback."""
+    errors = [line for line in said.splitlines() if line.startswith("error:")]
+    return "Traceback" not in said and len(errors) == 1 and all(n in errors[0] for n in needles)
+
+
+def last_line(said: str) -> str:
+    lines = [line for line in said.splitlines() if line.startswith(("error:", "warning:", "Traceback"))]
+    return lines[-1] if lines else ""
+
+
+# --- injected faults -----------------------------------------------------------------------------
+
+Usage = namedtuple("Usage", "total used free")
+
+
+class Filling(io.FileIO):
+    """A file on a disk with ``room`` bytes left: a longer write puts what fits, then ENOSPC."""
+
+    def __init__(self, path, mode: str, room: int) -> None:
+        super().__init__(path, mode)
+        self.room = room
+
+    def write(self, data) -> int:
+        if len(data) > self.room:
+            super().write(bytes(data[: self.room]))
+            self.room = 0
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        self.room -= len(data)
+        return super().write(data)
+
+
+def _opener(room: int) -> Callable[..., object]:
+    real_open = open
+
+    def fake_open(path, mode="r", *args, **kwargs):
+        if "w" not in mode and "a" not in mode:
+            return real_open(path, mode, *args, **kwargs)
+        raw = io.BufferedWriter(Filling(path, "a" if "a" in mode else "w", room))
+        return raw if "b" in mode else io.TextIOWrapper(raw, newline=kwargs.get("newline"))
+
+    return fake_open
+
+
+@contextlib.contextmanager
+def disk_full(free: int = 512, sizes_known: bool = True) -> Iterator[None]:
+    """Every write finds ``free`` bytes left: a write of known size is refused before it starts
+    (``sizes_known``), any other fails once it has written what fits, with ENOSPC as the kernel says."""
+    real_usage = shutil.disk_usage
+    if sizes_known:
+        shutil.disk_usage = lambda _: Usage(10**9, 10**9 - free, free)
+    atomic.open = trainlog.open = _opener(free)
+    try:
+        yield
+    finally:
+        shutil.disk_usage = real_usage
+        del atomic.open, trainlog.open
+
+
+@contextlib.contextmanager
+def denied(under: Path) -> Iterator[None]:
+    """Permission denied on every write under ``under`` (as for a user without the rights; chmod
+    does not stop root, so the refusal is injected where the harness opens files)."""
+    real_open = open
+
+    def fake_open(path, mode="r", *args, **kwargs):
+        if ("w" in mode or "a" in mode) and Path(path).resolve().is_relative_to(under.resolve()):
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(path))
+        return real_open(path, mode, *args, **kwargs)
+
+    atomic.open = trainlog.open = fake_open
+    try:
+        yield
+    finally:
+        del atomic.open, trainlog.open
+
+
+def cut(path: Path, keep: float = 0.5, tail: bytes = b"") -> None:
+    """``path`` cut to ``keep`` of its bytes (a torn copy), then ``tail`` appended."""
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * keep)] + tail)
+
+
+GARBAGE = b"\x00\xffPK\x03\x04garbage\x81\n\xfe"
+
+
+def survives(tree: Tree, fault: str, stage: str, command: Callable[[], tuple[int, str]],
+             whole: Callable[[Tree], int], must_say: str = "") -> Outcome:
+    code, said = command()
+    ok = code == 0 and "Traceback" not in said and must_say in said
+    return Outcome(fault, stage, ok, False, whole(tree), last_line(said) if must_say else "")
+
+
+def diagnosed(tree: Tree, fault: str, stage: str, command: Callable[[], tuple[int, str]],
+              whole: Callable[[Tree], int], *needles: str, during: Callable[[], object] = contextlib.nullcontext,
+              fix: Callable[[], object] = lambda: None) -> Outcome:
+    """The command under the fault (``during``), then, after ``fix``, again without it."""
+    with during():
+        code, said = command()
+    named = code not in (0, -1) and error_line(said, *needles)
+    fix()
+    again, _ = command()
+    lost = whole(tree)
+    return Outcome(fault, stage, False, named and again == 0, lost if again == 0 else max(lost, 1),
+                   last_line(said))
+
+
+# --- train ------------------------------------------------------------------------------------------
+
+def train_sigkill(tree: Tree) -> Outcome:
+    """A real SIGKILL of the trainer process at a random moment after its first checkpoint."""
+    tree.run.done.unlink()
+    for path in tree.run.checkpoint_files():
+        path.unlink()
+    tree.run.train_log.unlink()
+    cmd = [sys.executable, str(REPO / "tests" / "run_with_fakes.py"), str(tree.spec), "--results-root",
+           str(tree.results), "--no-progress"]
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while not tree.run.checkpoint_files() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    time.sleep(os.urandom(1)[0] / 255 * 0.5)  # somewhere in the next rollout, update or write
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    return survives(tree, "SIGKILL at a random point", "train", tree.train, lost_training)
+
+
+def train_kill_mid_checkpoint(tree: Tree) -> Outcome:
+    tree.unfinish()
+    (tree.run.checkpoints / f".step_96.pt.tmp.{2**22 + 7}").write_bytes(GARBAGE * 100)
+    out = survives(tree, "SIGKILL mid-write", "train", tree.train, lost_training)
+    out.survived &= not tree.run.partial_writes()
+    return out
+
+
+def train_torn_log(tree: Tree) -> Outcome:
+    tree.unfinish()
+    with open(tree.run.train_log, "a") as f:
+        f.write("96,3,-4.1")  # the append of step 96 cut short
+    return survives(tree, "torn file", "train", tree.train, lost_training, "dropped a torn last row")
+
+
+def train_garbage_log(tree: Tree) -> Outcome:
+    tree.unfinish()
+    lines = tree.run.train_log.read_text().splitlines(keepends=True)
+    good = "".join(lines)
+    tree.run.train_log.write_text(lines[0] + "32,1,-3.\x00\x00,garbage\n" + "".join(lines[2:]))
+    return diagnosed(tree, "garbage file", "train", tree.train, lost_training, "train_log.csv, line 2",
+                     fix=lambda: tree.run.train_log.write_text(good))
+
+
+def train_checkpoint(kind: str) -> Callable[[Tree], Outcome]:
+    def inject(tree: Tree) -> Outcome:
+        tree.unfinish(keep=3)
+        newest = tree.run.checkpoint_files()[-1]
+        {"torn": lambda: cut(newest), "empty": lambda: newest.write_bytes(b""),
+         "garbage": lambda: newest.write_bytes(GARBAGE)}[kind]()
+        return survives(tree, f"{kind} file", "train", tree.train, lost_training, "skipping invalid checkpoint")
+
+    inject.__name__ = f"train_{kind}_checkpoint"
+    return inject
+
+
+def train_config(kind: str) -> Callable[[Tree], Outcome]:
+    """config.yaml damaged: garbage and empty are named with the file; a torn one that still
+    parses is another config, refused with the fields that differ."""
+    def inject(tree: Tree) -> Outcome:
+        tree.unfinish()
+        good = tree.run.config.read_bytes()
+        damage = {"garbage": lambda: tree.run.config.write_bytes(b"seed: 0\ntrain: {n_envs: [2\n" + GARBAGE),
+                  "empty": lambda: tree.run.config.write_bytes(b""), "torn": lambda: cut(tree.run.config, 0.3)}
+        damage[kind]()
+        needles = {"garbage": ("config.yaml, line",), "empty": ("config.yaml", "empty"),
+                   "torn": (str(tree.run.path), "differing fields")}[kind]
+        return diagnosed(tree, f"{kind} file", "train", tree.train, lost_training, *needles,
+                         fix=lambda: tree.run.config.write_bytes(good))
+
+    inject.__name__ = f"train_{kind}_config"
+    return inject
+
+
+def train_enospc(tree: Tree) -> Outcome:
+    tree.unfinish()
+    out = diagnosed(tree, "ENOSPC", "train", tree.train, lost_training, "No space left on device",
+                    "free on", "needed", during=disk_full)
+    out.diagnosed &= not tree.run.partial_writes()
+    return out
+
+
+def train_enospc_log(tree: Tree) -> Outcome:
+    """The disk fills in the middle of a train_log row (its size is not known beforehand)."""
+    tree.unfinish()
+
+    @contextlib.contextmanager
+    def log_disk_full() -> Iterator[None]:
+        trainlog.open = _opener(40)
+        try:
+            yield
+        finally:
+            del trainlog.open
+
+    return diagnosed(tree, "ENOSPC", "train", tree.train, lost_training, "train_log.csv",
+                     "No space left on device", during=log_disk_full)
+
+
+def train_denied(tree: Tree) -> Outcome:
+    tree.unfinish()
+    return diagnosed(tree, "permission denied", "train", tree.train, lost_training, "Permission denied",
+                     "checkpoints", "writable", during=lambda: denied(tree.run.checkpoints))
+
+
+def train_stale_lock(host: str) -> Callable[[Tree], Outcome]:
+    def inject(tree: Tree) -> Outcome:
+        tree.unfinish()
+        tree.run.lock.write_text(f"pid 4194301 on {host} job 8812_3\n")  # its holder is gone
+        return survives(tree, f"stale lock ({'this' if host == socket.gethostname() else 'another'} host)",
+                        "train", tree.train, lost_training)
+
+    inject.__name__ = f"train_stale_lock_{'here' if host == socket.gethostname() else 'elsewhere'}"
+    return inject
+
+
+def train_second_trainer(tree: Tree) -> Outcome:
+    """A live trainer holds the run (a double-spawned job): the second one must not touch it."""
+    tree.unfinish()
+    fd = os.open(tree.run.lock, os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    os.write(fd, b"pid 1 on node-a job 5\n")
+    try:
+        code, said = tree.train()
+    finally:
+        os.close(fd)
+    named = code == 4 and error_line(said, "being trained by another process")
+    again, _ = tree.train()
+    return Outcome("two processes at once", "train", False, named and again == 0, lost_training(tree),
+                   last_line(said))
+
+
+# --- evaluate -----------------------------------------------------------------------------------------
+
+def eval_kill_mid_write(tree: Tree) -> Outcome:
+    (tree.run.path / f".eval.csv.tmp.{2**22 + 9}").write_bytes(b"task,method\nfake,m3")  # a killed write
+    tree.run.eval_csv.unlink()
+    return survives(tree, "SIGKILL mid-write", "evaluate", tree.evaluate, lost_eval)
+
+
+def eval_enospc(tree: Tree) -> Outcome:
+    return diagnosed(tree, "ENOSPC", "evaluate", tree.evaluate, lost_eval, "eval.csv", "No space left on device",
+                     "free on", "needed", during=disk_full)
+
+
+def eval_denied(tree: Tree) -> Outcome:
+    return diagnosed(tree, "permission denied", "evaluate", tree.evaluate, lost_eval, "eval.csv",
+                     "Permission denied", during=lambda: denied(tree.run.path))
+
+
+def eval_provenance(kind: str) -> Callable[[Tree], Outcome]:
+    def inject(tree: Tree) -> Outcome:
+        {"torn": lambda: cut(tree.run.eval_json), "garbage": lambda: tree.run.eval_json.write_bytes(GARBAGE),
+         "empty": lambda: tree.run.eval_json.write_bytes(b"")}[kind]()
+        return survives(tree, f"{kind} file", "evaluate", lambda: tree.evaluate("--skip-evaluated"), lost_eval,
+                        "eval.json")
+
+    inject.__name__ = f"eval_{kind}_eval_json"
+    return inject
+
+
+def eval_checkpoint(kind: str) -> Callable[[Tree], Outcome]:
+    def inject(tree: Tree) -> Outcome:
+        newest = tree.run.checkpoint_files()[-1]
+        good = newest.read_bytes()
+        {"torn": lambda: cut(newest), "garbage": lambda: newest.write_bytes(GARBAGE),
+         "empty": lambda: newest.write_bytes(b"")}[kind]()
+        return diagnosed(tree, f"{kind} file", "evaluate", tree.evaluate, lost_eval, newest.name,
+                         "corrupt or not a checkpoint", fix=lambda: newest.write_bytes(good))
+
+    inject.__name__ = f"eval_{kind}_checkpoint"
+    return inject
+
+
+# --- aggregate, claims, figures -------------------------------------------------------------------------
+
+def _damage(path: Path, kind: str) -> None:
+    if kind == "torn":
+        text = path.read_text().rstrip("\n")
+        path.write_text(text[: text.rindex(",") + 3])  # the last value cut short, no line end
+    elif kind == "garbage":
+        path.write_bytes(path.read_bytes()[:80] + GARBAGE)
+    else:
+        path.write_bytes(b"")
+
+
+def aggregate_eval_csv(kind: str) -> Callable[[Tree], Outcome]:
+    def inject(tree: Tree) -> Outcome:
+        _damage(tree.run.eval_csv, kind)
+        return diagnosed(tree, f"{kind} file", "aggregate", lambda: tree.report("aggregate"), lost_tables,
+                         "eval.csv", "rerun the evaluation", fix=tree.evaluate)
+
+    inject.__name__ = f"aggregate_{kind}_eval_csv"
+    return inject
+
+
+def aggregate_torn_log(tree: Tree) -> Outcome:
+    with open(tree.run.train_log, "a") as f:
+        f.write("160,5,-2.")  # a torn row left by a crash (a run trained on after its done.json is not)
+    return survives(tree, "torn file", "aggregate", lambda: tree.report("aggregate"), lost_tables,
+                    "dropped a torn last row")
+
+
+def aggregate_enospc(tree: Tree) -> Outcome:
+    return diagnosed(tree, "ENOSPC", "aggregate", lambda: tree.report("aggregate"), lost_tables,
+                     "summary.csv", "No space left on device", during=disk_full)
+
+
+def aggregate_denied(tree: Tree) -> Outcome:
+    return diagnosed(tree, "permission denied", "aggregate", lambda: tree.report("aggregate"), lost_tables,
+                     "summary.csv", "Permission denied", during=lambda: denied(tree.tables))
+
+
+def table_read(stage: str, table: str, kind: str) -> Callable[[Tree], Outcome]:
+    def inject(tree: Tree) -> Outcome:
+        _damage(tree.tables / table, kind)
+        return diagnosed(tree, f"{kind} file", stage, lambda: tree.report(stage), lost_tables, table,
+                         "--stage aggregate", fix=lambda: tree.report("aggregate"))
+
+    inject.__name__ = f"{stage}_{kind}_{table.split('.')[0]}"
+    return inject
+
+
+def figures_enospc(tree: Tree) -> Outcome:
+    return diagnosed(tree, "ENOSPC", "figures", lambda: tree.report("figures"), lost_tables, ".pdf",
+                     "No space left on device", during=lambda: disk_full(sizes_known=False))
+
+
+def claims_denied(tree: Tree) -> Outcome:
+    return diagnosed(tree, "permission denied", "claims", lambda: tree.report("claims"), lost_tables,
+                     "claims.md", "Permission denied", during=lambda: denied(tree.tables))
+
+
+def cost_calibration(kind: str) -> Callable[[Tree], Outcome]:
+    def inject(tree: Tree) -> Outcome:
+        path = tree.root / "calibration.json"
+        path.write_bytes({"garbage": GARBAGE, "empty": b"", "torn": b'{"machine": {"cpu": "x"}, "consta'}[kind])
+        command = lambda: cli(run_command, [str(tree.spec), "--dry-run", "--results-root", str(tree.results),  # noqa: E731
+                                            "--calibration", str(path)])
+        return diagnosed(tree, f"{kind} file", "cost estimate", command, lambda t: 0, "calibration.json",
+                         "m3l.calibrate", fix=path.unlink)
+
+    inject.__name__ = f"cost_{kind}_calibration"
+    return inject
+
+
+INJECTIONS: list[Callable[[Tree], Outcome]] = [
+    train_sigkill, train_kill_mid_checkpoint, train_torn_log, train_garbage_log,
+    *(train_checkpoint(k) for k in ("torn", "empty", "garbage")),
+    *(train_config(k) for k in ("torn", "empty", "garbage")),
+    train_enospc, train_enospc_log, train_denied,
+    train_stale_lock(socket.gethostname()), train_stale_lock("node-b17.cluster"), train_second_trainer,
+    eval_kill_mid_write, eval_enospc, eval_denied,
+    *(eval_provenance(k) for k in ("torn", "empty", "garbage")),
+    *(eval_checkpoint(k) for k in ("torn", "empty", "garbage")),
+    *(aggregate_eval_csv(k) for k in ("torn", "empty", "garbage")),
+    aggregate_torn_log, aggregate_enospc, aggregate_denied,
+    *(table_read("claims", "summary.csv", k) for k in ("torn", "empty", "garbage")),
+    claims_denied,
+    *(table_read("figures", "curves.csv", k) for k in ("torn", "empty", "garbage")),
+    figures_enospc,
+    *(cost_calibration(k) for k in ("torn", "empty", "garbage")),
+]
+
+NOT_COVERED = [
+    "the Snakemake DAG and a SLURM job: their jobs run the commands above, so the same files are "
+    "read and written the same way, but no fault is injected through them here (two DAG invocations "
+    "on one results tree meet Snakemake's own lock of the working directory; a job's SIGKILL is "
+    "the train row's SIGKILL)",
+    "SIGKILL in the middle of every write: the trainer is killed at a random moment (a real "
+    "SIGKILL), and the leftovers of a kill mid-write (a temp file beside the target, a torn last "
+    "log row) are planted, rather than a kill timed into each write",
+    "a real full file system (a tmpfs): ENOSPC is injected as the OSError the kernel returns, "
+    "where the harness opens files; TensorBoard's event files and MP4 videos are not covered",
+    "stale locks across hosts rest on flock over the shared file system: NFS needs its lock "
+    "manager for a lock to exclude a process on another node",
+]
+
+
+def run_all(names: list[str] | None = None, log: Callable[[str], None] = print) -> list[Outcome]:
+    """Each injection on its own copy of the finished pipeline."""
+    chosen = [f for f in INJECTIONS if not names or f.__name__ in names]
+    out = []
+    with tempfile.TemporaryDirectory(prefix="m3l-faults-") as tmp:
+        base = build(Path(tmp) / "base")
+        for inject in chosen:
+            copy = Path(tmp) / inject.__name__
+            shutil.copytree(base.root, copy)
+            outcome = inject(Tree(copy))
+            log(f"{inject.__name__}: {'survived' if outcome.survived else 'diagnosed' if outcome.diagnosed else 'FAILED'}"
+                f", lost {outcome.lost}  {outcome.said}")
+            out.append(outcome)
+            shutil.rmtree(copy, ignore_errors=True)
+    return out
+
+
+def table(outcomes: list[Outcome]) -> str:
+    """docs/reliability.md's text: the faults x stages matrix, the totals, the lines printed."""
+    faults = list(dict.fromkeys(o.fault for o in outcomes))
+    stages = [s for s in STAGES if any(o.stage == s for o in outcomes)]
+    cell = {}
+    for o in outcomes:
+        mark = "survived" if o.survived else "diagnosed" if o.diagnosed else "**FAILED**"
+        cell.setdefault((o.fault, o.stage), []).append(mark + (f", **lost {o.lost}**" if o.lost else ""))
+    rows = ["| fault | " + " | ".join(stages) + " |", "|---|" + "---|" * len(stages)]
+    rows += [f"| {f} | " + " | ".join(" / ".join(cell.get((f, s), ["-"])) for s in stages) + " |" for f in faults]
+    n, surv = len(outcomes), sum(o.survived for o in outcomes)
+    diag, lost = sum(o.diagnosed for o in outcomes), sum(o.lost for o in outcomes)
+    failed = n - surv - diag
+    said = [f"* {o.stage}, {o.fault}: `{o.said}`" for o in outcomes if o.said]
+    return "\n".join([
+        "# Reliability: faults injected, survived, diagnosed, lost", "",
+        "Written by `python scripts/fault_table.py` (each injection is also a test in "
+        "`tests/test_faults.py`); do not edit by hand. Each injection runs on a copy of a tiny finished "
+        "pipeline (fake task, in-process envs): the fault is injected, the stage's command run, the "
+        "fault undone as the message says, the command run again. *survived*: the first run completes "
+        "with whole outputs; *diagnosed*: it stops with one `error:` line naming the file and the fault "
+        "(and, for a full disk, the free space and the size needed), and the rerun completes; *lost*: "
+        "finished rows, checkpoints, eval rows or tables missing at the end.", "",
+        f"**Totals: {n} injected, {surv} survived, {diag} diagnosed, {failed} failed, {lost} lost.**", "",
+        *rows, "", "## What the commands said", "", *said, "", "## Not covered", "",
+        *(f"* {line}" for line in NOT_COVERED), "", "## Exact resume", "",
+        EXACT_RESUME, "",
+    ])
+
+
+EXACT_RESUME = (
+    "A checkpoint keeps, besides the learner (weights, optimizers, RNGs, VecNormalize's statistics), "
+    "each env's half-finished episode as how it began (the env's RNG state before its reset, or its "
+    "reset seed; a worker process's global RNGs) and its actions so far, plus the learner's last "
+    "observation, episode starts, VecNormalize's running returns and sb3's recent episodes. A resume "
+    "replays each episode (`m3l/runs/resume.py`), so physics, frame stacks, time-limit counters, the "
+    "Monitor's partial episode and the task's own state (active peg, door placement, robosuite's "
+    "controllers) are where the checkpoint left them. `tests/test_resume_exact.py` kills runs at three "
+    "random points and checks, with `torch_threads: 1`, that train_log.csv, the final weights and "
+    "VecNormalize's statistics equal the uninterrupted run's bit for bit (fake task with env "
+    "processes, insertion and hand in-process). What still differs: the four timing columns of "
+    "train_log.csv (`fps`, `rollout_fps`, `update_seconds`, `wall_time`) and the episodes' wall "
+    "times; TensorBoard gets the redone iterations again (it keeps the first values). Exactness needs "
+    "the same machine and builds (MuJoCo, torch, thread count): a resume elsewhere is the same "
+    "experiment, not the same bits, and a replay that ends in another observation than the saved one "
+    "says so in a warning. Checkpoints written before this change hold no episodes: resuming from "
+    "one starts fresh episodes, as before.")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=REPO / "docs" / "reliability.md")
+    parser.add_argument("--only", nargs="+", metavar="NAME", help="these injections (function names) only")
+    args = parser.parse_args(argv)
+    outcomes = run_all(args.only)
+    text = table(outcomes)
+    if not args.only:
+        atomic.atomic_write_text(args.out, text)
+    print(text.split("\n\n")[2])
+    return 0 if all((o.survived or o.diagnosed) and o.lost == 0 for o in outcomes) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
