@@ -20,8 +20,10 @@ Exit status, the same for the same error here and from ``python -m m3l.evaluate`
 spec or the command is wrong (no such spec, unknown ``--run``, a device this machine lacks, an
 unreadable calibration file); 3 a run directory belongs to another config; 4 a run cannot be used
 as it stands (another trainer holds it; it has no, unfinished or unreadable checkpoints:
-corrupt, legacy, another config); 5 refused by the cost guard (nothing was created); 130
-interrupted (Ctrl-C): the message says from which step a rerun of the same command resumes.
+corrupt, legacy, another config; a damaged file it reads, named with its line: m3l.files); 5
+refused by the cost guard (nothing was created); 6 a write was refused (disk full, permission
+denied: the path, the free space and the fix, m3l.atomic); 130 interrupted (Ctrl-C): the message
+says from which step a rerun of the same command resumes.
 """
 
 from __future__ import annotations

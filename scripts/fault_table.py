@@ -217,13 +217,19 @@ def _opener(room: int) -> Callable[..., object]:
 
 
 @contextlib.contextmanager
-def disk_full(free: int = 512, sizes_known: bool = True) -> Iterator[None]:
-    """Every write finds ``free`` bytes left: a write of known size is refused before it starts
-    (``sizes_known``), any other fails once it has written what fits, with ENOSPC as the kernel says."""
+def disk_full(free: int = 512, sizes_known: bool = True, under: Path | None = None) -> Iterator[None]:
+    """Every write (under ``under``) finds ``free`` bytes left: a write of known size is refused
+    before it starts (``sizes_known``), any other fails once it has written what fits, with ENOSPC
+    as the kernel says."""
     real_usage = shutil.disk_usage
+
+    def full(path: object) -> bool:
+        return under is None or Path(path).resolve().is_relative_to(under.resolve())
+
     if sizes_known:
-        shutil.disk_usage = lambda _: Usage(10**9, 10**9 - free, free)
-    atomic.open = trainlog.open = _opener(free)
+        shutil.disk_usage = lambda p: Usage(10**9, 10**9 - free, free) if full(p) else real_usage(p)
+    filling, real_open = _opener(free), open
+    atomic.open = trainlog.open = lambda p, *a, **k: (filling if full(p) else real_open)(p, *a, **k)
     try:
         yield
     finally:
@@ -346,7 +352,7 @@ def train_config(kind: str) -> Callable[[Tree], Outcome]:
                   "empty": lambda: tree.run.config.write_bytes(b""), "torn": lambda: cut(tree.run.config, 0.3)}
         damage[kind]()
         needles = {"garbage": ("config.yaml, line",), "empty": ("config.yaml", "empty"),
-                   "torn": (str(tree.run.path), "differing fields")}[kind]
+                   "torn": (str(tree.run.path),)}[kind]  # unparsable, or parsed as another config
         return diagnosed(tree, f"{kind} file", "train", tree.train, lost_training, *needles,
                          fix=lambda: tree.run.config.write_bytes(good))
 
@@ -356,8 +362,8 @@ def train_config(kind: str) -> Callable[[Tree], Outcome]:
 
 def train_enospc(tree: Tree) -> Outcome:
     tree.unfinish()
-    out = diagnosed(tree, "ENOSPC", "train", tree.train, lost_training, "No space left on device",
-                    "free on", "needed", during=disk_full)
+    out = diagnosed(tree, "ENOSPC", "train", tree.train, lost_training, "step_96.pt", "No space left on device",
+                    "free on", "needed", during=lambda: disk_full(under=tree.run.checkpoints))
     out.diagnosed &= not tree.run.partial_writes()
     return out
 
@@ -484,7 +490,7 @@ def aggregate_torn_log(tree: Tree) -> Outcome:
 
 def aggregate_enospc(tree: Tree) -> Outcome:
     return diagnosed(tree, "ENOSPC", "aggregate", lambda: tree.report("aggregate"), lost_tables,
-                     "summary.csv", "No space left on device", during=disk_full)
+                     "results/faults/", "No space left on device", "needed", during=disk_full)
 
 
 def aggregate_denied(tree: Tree) -> Outcome:
@@ -503,8 +509,8 @@ def table_read(stage: str, table: str, kind: str) -> Callable[[Tree], Outcome]:
 
 
 def figures_enospc(tree: Tree) -> Outcome:
-    return diagnosed(tree, "ENOSPC", "figures", lambda: tree.report("figures"), lost_tables, ".pdf",
-                     "No space left on device", during=lambda: disk_full(sizes_known=False))
+    return diagnosed(tree, "ENOSPC", "figures", lambda: tree.report("figures"), lost_tables, "figures/faults/",
+                     "No space left on device", "512 B free", during=disk_full)
 
 
 def claims_denied(tree: Tree) -> Outcome:
@@ -516,8 +522,10 @@ def cost_calibration(kind: str) -> Callable[[Tree], Outcome]:
     def inject(tree: Tree) -> Outcome:
         path = tree.root / "calibration.json"
         path.write_bytes({"garbage": GARBAGE, "empty": b"", "torn": b'{"machine": {"cpu": "x"}, "consta'}[kind])
-        command = lambda: cli(run_command, [str(tree.spec), "--dry-run", "--results-root", str(tree.results),  # noqa: E731
-                                            "--calibration", str(path)])
+        def command() -> tuple[int, str]:  # after the fix (the file deleted): the built-in constants
+            named = ["--calibration", str(path)] if path.exists() else []
+            return cli(run_command, [str(tree.spec), "--dry-run", "--results-root", str(tree.results), *named])
+
         return diagnosed(tree, f"{kind} file", "cost estimate", command, lambda t: 0, "calibration.json",
                          "m3l.calibrate", fix=path.unlink)
 
@@ -568,6 +576,7 @@ def run_all(names: list[str] | None = None, log: Callable[[str], None] = print) 
             copy = Path(tmp) / inject.__name__
             shutil.copytree(base.root, copy)
             outcome = inject(Tree(copy))
+            outcome.said = outcome.said.replace(str(copy), "TREE")
             log(f"{inject.__name__}: {'survived' if outcome.survived else 'diagnosed' if outcome.diagnosed else 'FAILED'}"
                 f", lost {outcome.lost}  {outcome.said}")
             out.append(outcome)
@@ -597,7 +606,8 @@ def table(outcomes: list[Outcome]) -> str:
         "fault undone as the message says, the command run again. *survived*: the first run completes "
         "with whole outputs; *diagnosed*: it stops with one `error:` line naming the file and the fault "
         "(and, for a full disk, the free space and the size needed), and the rerun completes; *lost*: "
-        "finished rows, checkpoints, eval rows or tables missing at the end.", "",
+        "finished rows, checkpoints, eval rows or tables missing at the end. TREE below is the copy's "
+        "root (the run directory is TREE/results/faults/fake/m3l/seed0).", "",
         f"**Totals: {n} injected, {surv} survived, {diag} diagnosed, {failed} failed, {lost} lost.**", "",
         *rows, "", "## What the commands said", "", *said, "", "## Not covered", "",
         *(f"* {line}" for line in NOT_COVERED), "", "## Exact resume", "",

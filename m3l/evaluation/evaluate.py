@@ -29,7 +29,8 @@ the caption) into ``videos/step_<N>/<condition>_ep<k>.mp4``, and ``videos/index.
 Exit status, as from ``python -m m3l.run SPEC --stage eval``: 0 done; 2 the spec or the command
 is wrong (no such spec, unknown ``--run``, an ``eval.device`` this machine lacks); 4 a run cannot
 be evaluated (not trained, unfinished, or a checkpoint that is corrupt, of the legacy format or
-from another config: the message says which); 130 interrupted (Ctrl-C).
+from another config: the message says which; a damaged file it reads); 6 a write was refused
+(disk full, permission denied: the path, the free space and the fix); 130 interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
