@@ -123,12 +123,11 @@ def atomic_path(path: str | Path, suffix: str = "", size: int | None = None) -> 
     """A temp sibling of ``path`` to write by name (for writers that want a file name, such as
     ffmpeg); it is moved into place when the block ends without an error, and removed if not.
     ``suffix`` keeps an extension that the writer reads the format from; ``size`` (bytes, when the
-    caller knows it) is checked against the free space first and named if the disk fills."""
+    caller knows it) is named if the disk fills. It is not checked against the free space first:
+    statvfs's figure is not what root may use, nor what a quota allows."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp.{os.getpid()}{suffix}")
     try:
-        if size is not None and path.parent.is_dir() and shutil.disk_usage(path.parent).free < size:
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
         yield tmp
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())

@@ -100,6 +100,7 @@ def test_a_full_disk_is_one_line_with_the_path_the_free_space_and_the_size(tmp_p
     target = tmp_path / "step_64.pt"
     target.write_bytes(b"old")
     monkeypatch.setattr(atomic.shutil, "disk_usage", lambda _: Usage(10**9, 10**9 - 2048, 2048))
+    monkeypatch.setattr(atomic, "open", lambda p, m: _FillsUp(open(p, m), 2048), raising=False)  # noqa: SIM115
     with pytest.raises(atomic.WriteFailed) as caught:
         atomic.atomic_write_bytes(target, lambda f: f.write(b"x" * 5000), size=5000)
     line = str(caught.value)
