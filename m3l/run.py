@@ -20,8 +20,10 @@ Exit status, the same for the same error here and from ``python -m m3l.evaluate`
 spec or the command is wrong (no such spec, unknown ``--run``, a device this machine lacks, an
 unreadable calibration file); 3 a run directory belongs to another config; 4 a run cannot be used
 as it stands (another trainer holds it; it has no, unfinished or unreadable checkpoints:
-corrupt, legacy, another config); 5 refused by the cost guard (nothing was created); 130
-interrupted (Ctrl-C): the message says from which step a rerun of the same command resumes.
+corrupt, legacy, another config; a damaged file it reads, named with its line: m3l.files); 5
+refused by the cost guard (nothing was created); 6 a write was refused (disk full, permission
+denied: the path, the free space and the fix, m3l.atomic); 130 interrupted (Ctrl-C): the message
+says from which step a rerun of the same command resumes.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from m3l.evaluation.evaluate import (
     EvalError,
     evaluate_spec,
 )
+from m3l.files import fault_exit
 from m3l.runs.calibration import CalibrationError
 from m3l.runs.cost import (
     EXIT_COST,
@@ -93,6 +96,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command; a damaged file or a refused write ends it with one line (:func:`m3l.files.fault_exit`)."""
+    try:
+        return _main(argv)
+    except (OSError, ValueError) as err:
+        code = fault_exit(err)
+        if code is None:
+            raise
+        return code
+
+
+def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_intermixed_args(argv)
     try:
         spec = load_spec(args.spec, args.overrides)

@@ -3,9 +3,8 @@
 The loop is sb3's ``learn()`` unrolled (``_setup_learn``, then collect_rollouts / train) so that
 checkpoints land between a ``train()`` and the next rollout: the only moment at which the rollout
 buffer is empty and the whole learning state is the model, its optimizers, VecNormalize and the
-RNGs. Env simulator states are not saved; a resumed run starts fresh episodes from env seeds
-derived from (seed, step), so it continues the same experiment but is not bit-identical to an
-uninterrupted one.
+RNGs, plus each env's half-finished episode, which a resume replays (:mod:`m3l.runs.resume`), so
+that a resumed run is the uninterrupted one (docs/reliability.md#exact-resume says what differs).
 
 :func:`train_run` reads as its phases: resume (:func:`_resume`), then per iteration collect,
 update, log (train_log.csv, fsynced row by row, and the tracking sinks), checkpoint
@@ -15,15 +14,12 @@ is written last. What a checkpoint holds is :func:`m3l.runs.checkpoint.capture`'
 
 from __future__ import annotations
 
-import contextlib
-import csv
 import datetime
-import json
 import math
 import os
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,9 +35,10 @@ from tqdm.auto import tqdm
 
 from m3l.algo import PPOMAE, CompactDictRolloutBuffer
 from m3l.atomic import atomic_write_json, atomic_write_text
-from m3l.envs.factory import make_vec_env
+from m3l.files import read_json, read_yaml
 from m3l.methods import get_method
 from m3l.models.policy import M3LPolicy
+from m3l.runs import trainlog
 from m3l.runs.checkpoint import (
     capture,
     latest_valid_checkpoint,
@@ -51,6 +48,7 @@ from m3l.runs.checkpoint import (
 )
 from m3l.runs.device import describe_device, resolve_device, startup_line
 from m3l.runs.progress import StepProgress, report, say
+from m3l.runs.resume import capture_envs, make_recording_vec_env, restore_envs
 from m3l.runs.rundir import RunDir
 from m3l.runs.tracking import log_iteration, make_logger
 from m3l.runs.workers import close_envs, sigint_blocked
@@ -126,7 +124,7 @@ def build_model(cfg: RunConfig, env: Any, device: th.device | None = None) -> PP
 def make_training_env(cfg: RunConfig) -> VecNormalize:
     """Parallel envs + reward normalisation exactly as the release (norm_obs False)."""
     with sigint_blocked():
-        venv = make_vec_env(cfg.task, cfg, cfg.seed, "train", cfg.train.n_envs)
+        venv = make_recording_vec_env(cfg.task, cfg, cfg.seed, cfg.train.n_envs)
     return VecNormalize(venv, norm_obs=False, norm_reward=cfg.train.normalize_reward, gamma=cfg.train.gamma)
 
 
@@ -145,7 +143,7 @@ def stored_config_differences(cfg: RunConfig, run_dir: str | os.PathLike[str]) -
     config_file = RunDir(run_dir).config
     if not config_file.is_file():
         return []
-    stored = yaml.safe_load(config_file.read_text()) or {}
+    stored = read_yaml(config_file, CONFIG_FIX)
     for key in RECORD_KEYS:  # what the trainer records about a run, not what defines it
         stored.pop(key, None)
     return diff_configs(resolve_stored(stored), cfg.to_dict())
@@ -178,7 +176,7 @@ def record_device(run_dir: str | os.PathLike[str], info: dict[str, Any], step: i
     run resumed elsewhere (another node, another torch) gets a new entry rather than a silent edit.
     """
     config_file = RunDir(run_dir).config
-    stored = yaml.safe_load(config_file.read_text()) or {}
+    stored = read_yaml(config_file, CONFIG_FIX)
     used = list(stored.get("devices_used") or [])
     if used and {k: v for k, v in used[-1].items() if k != "from_step"} == info:
         return
@@ -186,14 +184,9 @@ def record_device(run_dir: str | os.PathLike[str], info: dict[str, Any], step: i
     atomic_write_text(config_file, yaml.safe_dump(stored, sort_keys=False))
 
 
-def _truncate_log(path: Path, max_step: int) -> None:
-    """Drop log rows written after the checkpoint being resumed: those steps are redone."""
-    if not path.exists():
-        return
-    with open(path, newline="") as f:
-        rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) <= max_step]
-    lines = [",".join(LOG_COLUMNS)] + [",".join(r.get(c, "") for c in LOG_COLUMNS) for r in rows]
-    atomic_write_text(path, "\n".join(lines) + "\n")
+CONFIG_FIX = ("the trainer writes it once, whole; delete it to bind the directory to the spec's config "
+              "again (checkpoints of any other config are skipped on resume)")
+DONE_FIX = "delete it and rerun: training resumes from the newest checkpoint and writes it again"
 
 
 # --- resumption -------------------------------------------------------------------------------------
@@ -213,20 +206,22 @@ def _mean(values: Any) -> float:
 
 # --- the phases of one iteration: collect, update, log, checkpoint, report, stop --------------------
 
-def _resume(cfg: RunConfig, run_dir: RunDir, model: PPOMAE, env: VecNormalize) -> tuple[int, Path | None]:
+def _resume(cfg: RunConfig, run_dir: RunDir, model: PPOMAE,
+            env: VecNormalize) -> tuple[int, Path | None, dict[str, Any] | None]:
     """The learning state of the newest valid checkpoint, if there is one; then the env seeds.
-    Returns the iteration reached and the checkpoint resumed from (None for a fresh start)."""
-    iteration, resumed_from = 0, None
+    Returns the iteration reached, the checkpoint resumed from (None for a fresh start) and its
+    envs' episodes to replay (None where it has none: a fresh start or an older checkpoint)."""
+    iteration, resumed_from, episodes = 0, None, None
     found = latest_valid_checkpoint(run_dir, cfg.config_hash())
     if found is not None:
         resumed_from, payload = found
-        iteration = restore(model, env, payload)
+        iteration, episodes = restore(model, env, payload), payload.get("envs")
         say(f"{cfg.run_id}: resuming from step {model.num_timesteps:,} ({resumed_from})")
     # Env i resets with base + i; the base is derived rather than the bare seed so that run
     # seeds never share env streams (seed 0's env 1 == seed 1's env 0 with seed + rank), and
     # it moves with the step so that a resumed run does not replay its first episodes.
     env.seed(derived_seed(cfg.seed, 3, model.num_timesteps))
-    return iteration, resumed_from
+    return iteration, resumed_from, episodes
 
 
 def _collect(model: PPOMAE, callback: BaseCallback) -> float | None:
@@ -261,27 +256,6 @@ def _log_row(model: PPOMAE, iteration: int, steps: int, rollout_s: float, update
     }
 
 
-@contextlib.contextmanager
-def _train_log(path: Path, resumed_at: int) -> Iterator[Callable[[dict[str, Any]], None]]:
-    """train_log.csv open for appending, as a function that writes one row and fsyncs it.
-
-    Rows after ``resumed_at`` (the step resumed from, 0 for a fresh start: no row has 0 env
-    steps) are dropped first, since those steps are redone; the header is written once."""
-    _truncate_log(path, resumed_at)
-    new = not path.exists()
-    with open(path, "a", newline="") as log_file:
-        writer = csv.DictWriter(log_file, LOG_COLUMNS)
-        if new:
-            writer.writeheader()
-
-        def write(row: dict[str, Any]) -> None:
-            writer.writerow(row)
-            log_file.flush()
-            os.fsync(log_file.fileno())
-
-        yield write
-
-
 @dataclass
 class _Checkpoints:
     """The one way a run saves its learning state: at each ``checkpoint_every`` boundary it
@@ -300,19 +274,23 @@ class _Checkpoints:
     def save(self, iteration: int) -> None:
         steps = self.model.num_timesteps
         if steps != self.last:
-            save_checkpoint(self.run_dir.checkpoint(steps), capture(self.model, self.env, self.cfg, iteration))
+            payload = {**capture(self.model, self.env, self.cfg, iteration),
+                       "envs": capture_envs(self.model, self.env)}
+            save_checkpoint(self.run_dir.checkpoint(steps), payload)
             self.last = steps
 
 
 def _learn(cfg: RunConfig, run_dir: RunDir, model: PPOMAE, env: VecNormalize, logger: Any, bar: tqdm,
-           iteration: int, stop: Callable[[], bool] | None) -> None:
+           iteration: int, stop: Callable[[], bool] | None, episodes: dict[str, Any] | None) -> None:
     """Iterate until ``total_steps``: sb3's ``learn()`` unrolled (see the module docstring)."""
     total = cfg.train.total_steps
     _, callback = model._setup_learn(total - model.num_timesteps, StepProgress(bar), reset_num_timesteps=False)
+    if episodes is not None:  # the envs where the checkpoint left them, instead of _setup_learn's reset
+        restore_envs(model, env, episodes)
     callback.on_training_start(locals(), globals())
     checkpoints = _Checkpoints(cfg, run_dir, model, env, last=model.num_timesteps)
     first_step, start = model.num_timesteps, time.time()
-    with _train_log(run_dir.train_log, first_step) as write_row:
+    with trainlog.appender(run_dir.train_log, first_step, LOG_COLUMNS) as write_row:
         while model.num_timesteps < total:
             before = model.num_timesteps
             rollout_s = _collect(model, callback)
@@ -365,7 +343,7 @@ def train_run(cfg: RunConfig, run_dir: str | os.PathLike[str], progress: bool = 
     device = resolve_device(cfg.train.device, "train.device")  # before anything is created
     run_dir = RunDir(prepare_run_dir(cfg, run_dir))
     if run_dir.is_done:
-        return json.loads(run_dir.done.read_text())
+        return read_json(run_dir.done, DONE_FIX)
     if cfg.train.torch_threads:
         th.set_num_threads(cfg.train.torch_threads)
     device_info = describe_device(device, cfg.train.device, precision(cfg))
@@ -376,13 +354,13 @@ def train_run(cfg: RunConfig, run_dir: str | os.PathLike[str], progress: bool = 
     interrupted = False
     try:
         model = build_model(cfg, env, device)
-        iteration, resumed_from = _resume(cfg, run_dir, model, env)
+        iteration, resumed_from, episodes = _resume(cfg, run_dir, model, env)
         record_device(run_dir, device_info, model.num_timesteps)
         logger = make_logger(cfg, run_dir, logging, model.num_timesteps if resumed_from else None)
         model.set_logger(logger)
         bar = tqdm(total=cfg.train.total_steps, initial=model.num_timesteps, desc=cfg.run_id, unit="step",
                    disable=not progress, dynamic_ncols=True)
-        _learn(cfg, run_dir, model, env, logger, bar, iteration, stop)
+        _learn(cfg, run_dir, model, env, logger, bar, iteration, stop, episodes)
         return _finish(cfg, run_dir, model, resumed_from)
     except KeyboardInterrupt:
         interrupted = True
