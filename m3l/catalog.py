@@ -10,7 +10,8 @@ importing gymnasium or sb3. Method names live with their presets in :mod:`m3l.me
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+import re
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 # --- tasks ------------------------------------------------------------------------------------------
@@ -25,9 +26,17 @@ TASK_TITLES: dict[str, str] = {"insertion": "Tactile Insertion", "door": "Door O
 
 @dataclass(frozen=True)
 class TaskEntry:
-    """How to build a task: a gymnasium id or a factory, and which config keys it understands.
+    """How to build a task and what the harness may expect of it.
 
+    ``env_id`` (a gymnasium id) or ``factory`` (a callable returning the env) builds it.
     ``env_options`` lists the ``env:`` config fields forwarded as constructor kwargs when set.
+    ``conditions`` maps each harness condition (:data:`CONDITIONS`) to the constructor kwargs that
+    select it; the default passes ``condition=<name>``, as the paper's tasks take it. ``success``
+    names the ``info`` key whose truth at an episode's last step is success (sb3 and the
+    evaluation read ``is_success``; another key is copied there). ``figure`` draws the task's
+    (initial, completed, label) pair for ``figures/<experiment>/envs.pdf``. ``origin`` is the
+    plugin that registered it (None: the harness), which decides whether its observations are
+    checked against the declared shapes before a run starts.
     """
 
     num_tactile: int
@@ -36,18 +45,104 @@ class TaskEntry:
     factory: Callable[..., Any] | None = None
     env_options: tuple[str, ...] = ()
     default_kwargs: dict[str, Any] = field(default_factory=dict)
+    conditions: dict[str, dict[str, Any]] | None = None
+    success: str = "is_success"
+    figure: Callable[[int, int], Any] | None = None
+    origin: str | None = None
+
+    def condition_kwargs(self, condition: str) -> dict[str, Any]:
+        """The constructor kwargs of ``condition`` (``train`` or ``test``)."""
+        if condition not in CONDITIONS:
+            raise ValueError(f"unknown condition {condition!r}; choose one of {list(CONDITIONS)}")
+        return {"condition": condition} if self.conditions is None else dict(self.conditions[condition])
+
+    def observation_shapes(self, state_type: str = "vision_and_touch") -> dict[str, tuple[int, ...]]:
+        """The shape of each observation key of one (unstacked) frame under ``state_type``."""
+        shapes: dict[str, tuple[int, ...]] = {}
+        if state_type in ("vision", "vision_and_touch"):
+            shapes["image"] = (IMAGE_SIZE, IMAGE_SIZE, 3)
+        if state_type in ("touch", "vision_and_touch"):
+            shapes["tactile"] = (3 * self.num_tactile, TACTILE_SIZE, TACTILE_SIZE)
+        return shapes
 
 
-# Tests and later tasks register their own entry (register_task); m3l.envs registers the ids.
-TASK_TABLE: dict[str, TaskEntry] = {
-    "insertion": TaskEntry(2, 3, "m3l/Insertion-v0", env_options=("pad_resolution",)),
-    "door": TaskEntry(2, 6, "m3l/Door-v0", env_options=("pad_resolution",)),
-    "hand": TaskEntry(1, 20, "m3l/HandRotate-v0"),
-}
+class RegistrationError(ValueError):
+    """A task or method that cannot be registered: the message names the field and the fix."""
 
 
-def register_task(name: str, entry: TaskEntry) -> None:
+TASK_TABLE: dict[str, TaskEntry] = {}
+"""Every task the spec may name, registered through :func:`register_task` (the paper's below,
+a plugin's when its spec loads it: m3l.plugins)."""
+
+
+def register_task(
+    name: str,
+    entry: TaskEntry | None = None,
+    *,
+    env_id: str | None = None,
+    factory: Callable[..., Any] | None = None,
+    observation_shapes: dict[str, tuple[int, ...]] | None = None,
+    action_dim: int | None = None,
+    conditions: dict[str, dict[str, Any]] | None = None,
+    success: str = "is_success",
+    env_options: tuple[str, ...] = (),
+    default_kwargs: dict[str, Any] | None = None,
+    title: str | None = None,
+    figure: Callable[[int, int], Any] | None = None,
+) -> TaskEntry:
+    """Add a task under ``name``, as gymnasium's ``register`` adds an id; returns its entry.
+
+    ``observation_shapes`` declares one frame of the env's ``vision_and_touch`` observation:
+    ``{"image": (64, 64, 3), "tactile": (3 * sensors, 32, 32)}``, the sizes the encoder's patch
+    grid is built for; a plugin's task is checked against it on its first reset. ``conditions``
+    gives the kwargs of ``train`` and ``test`` (default: ``condition=<name>``). A prebuilt
+    ``entry`` may be given instead of the keywords. A name is registered once: a second
+    registration is a :class:`RegistrationError`, never a silent replacement.
+    """
+    from_plugin = _registering_plugin()
+    if entry is None:
+        entry = _task_entry(name, env_id, factory, observation_shapes, action_dim, conditions, success,
+                            tuple(env_options), dict(default_kwargs or {}), figure, from_plugin)
+    elif from_plugin is not None and entry.origin is None:
+        entry = replace(entry, origin=from_plugin)
+    if name in TASK_TABLE:
+        raise RegistrationError(f"task {name!r} is registered twice (first by "
+                                f"{TASK_TABLE[name].origin or 'the harness'}, again by "
+                                f"{from_plugin or 'the harness'}): give the new task another name")
     TASK_TABLE[name] = entry
+    if title is not None:
+        TASK_TITLES[name] = title
+    return entry
+
+
+def _task_entry(name: str, env_id: str | None, factory: Callable[..., Any] | None,
+                shapes: dict[str, tuple[int, ...]] | None, action_dim: int | None,
+                conditions: dict[str, dict[str, Any]] | None, success: str, env_options: tuple[str, ...],
+                default_kwargs: dict[str, Any], figure: Callable[[int, int], Any] | None,
+                origin: str | None) -> TaskEntry:
+    """A checked entry: every field wrong in a way the first run would only find later is refused."""
+    where = f"register_task({name!r})"
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name):
+        raise RegistrationError(f"{where}: the name becomes a directory of results/; use letters, digits, _ . -")
+    if (env_id is None) == (factory is None):
+        raise RegistrationError(f"{where}: give exactly one of env_id= (a gymnasium id) or factory= (a callable)")
+    if not isinstance(action_dim, int) or action_dim < 1:
+        raise RegistrationError(f"{where}: action_dim= must be the positive size of the Box action space")
+    shapes = {k: tuple(v) for k, v in (shapes or {}).items()}
+    tactile = shapes.get("tactile", ())
+    if (set(shapes) != {"image", "tactile"} or shapes["image"] != (IMAGE_SIZE, IMAGE_SIZE, 3)
+            or len(tactile) != 3 or tactile[0] % 3 or tactile[0] < 3 or tactile[1:] != (TACTILE_SIZE, TACTILE_SIZE)):
+        raise RegistrationError(
+            f"{where}: observation_shapes= must be {{'image': ({IMAGE_SIZE}, {IMAGE_SIZE}, 3), 'tactile': "
+            f"(3 * sensors, {TACTILE_SIZE}, {TACTILE_SIZE})}} (the encoder's patch grid), got {shapes or None}")
+    if conditions is not None and set(conditions) != set(CONDITIONS):
+        raise RegistrationError(f"{where}: conditions= must give kwargs for exactly {list(CONDITIONS)}, "
+                                f"got {sorted(conditions)}")
+    if figure is not None and not callable(figure):
+        raise RegistrationError(f"{where}: figure= must be a callable (size, pad_resolution) -> (initial, completed, label)")
+    return TaskEntry(tactile[0] // 3, action_dim, env_id, factory, env_options, default_kwargs,
+                     None if conditions is None else {k: dict(v) for k, v in conditions.items()},
+                     success, figure, origin)
 
 
 def get_task(name: str) -> TaskEntry:
@@ -55,6 +150,15 @@ def get_task(name: str) -> TaskEntry:
         return TASK_TABLE[name]
     except KeyError:
         raise ValueError(f"unknown task {name!r}; choose one of {sorted(TASK_TABLE)}") from None
+
+
+PLUGIN_LOADING: list[str] = []
+"""The plugin being imported (m3l.plugins pushes and pops it), so that what it registers carries
+its name as ``origin``: errors say who registered a name first, and its tasks get checked."""
+
+
+def _registering_plugin() -> str | None:
+    return PLUGIN_LOADING[-1] if PLUGIN_LOADING else None
 
 
 # --- conditions -------------------------------------------------------------------------------------
@@ -112,3 +216,17 @@ ENV_FIGURE_TASKS: dict[str, tuple[str, ...] | None] = {
 Env figures read no table: they depend on code only."""
 
 ENV_FIGURE_NAMES: tuple[str, ...] = tuple(ENV_FIGURE_TASKS)
+
+
+# --- the paper's tasks, through the same call a plugin makes -----------------------------------------
+
+def _paper_shapes(sensors: int) -> dict[str, tuple[int, ...]]:
+    return {"image": (IMAGE_SIZE, IMAGE_SIZE, 3), "tactile": (3 * sensors, TACTILE_SIZE, TACTILE_SIZE)}
+
+
+# m3l.envs registers the gymnasium ids (importing it builds nothing: the entry points are strings).
+register_task("insertion", env_id="m3l/Insertion-v0", observation_shapes=_paper_shapes(2), action_dim=3,
+              env_options=("pad_resolution",))
+register_task("door", env_id="m3l/Door-v0", observation_shapes=_paper_shapes(2), action_dim=6,
+              env_options=("pad_resolution",))
+register_task("hand", env_id="m3l/HandRotate-v0", observation_shapes=_paper_shapes(1), action_dim=20)

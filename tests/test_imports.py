@@ -143,7 +143,7 @@ def test_no_import_cycles_in_the_package() -> None:
 # one above: the schema never needs the trainer, the trainer never the report. Commands (the
 # top-level modules a user runs with ``python -m m3l.<command>``) sit above every stage.
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
-    ("base", ("m3l", "m3l.atomic", "m3l.catalog", "m3l.methods")),
+    ("base", ("m3l", "m3l.atomic", "m3l.catalog", "m3l.methods", "m3l.plugins")),
     ("components", ("m3l.envs", "m3l.models", "m3l.algo")),
     ("spec", ("m3l.spec",)),
     ("runs", ("m3l.runs",)),

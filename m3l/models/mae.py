@@ -24,7 +24,7 @@ from m3l.models.encoder import (
     patchify,
     sincos_2d,
 )
-from m3l.models.network import RecLoss
+from m3l.models.network import NetworkConfig, RecLoss
 
 
 def mask_counts(num_streams: int, ratio: float) -> dict[str, int]:
@@ -157,3 +157,12 @@ class MAE(nn.Module):
             idx = masked[..., None].expand(-1, -1, pred.shape[-1])
             pred, target = pred.gather(1, idx), target.gather(1, idx)
         return F.mse_loss(pred, target)
+
+
+def reconstruction_objective(encoder: MultimodalEncoder, network: NetworkConfig) -> MAE:
+    """The paper's representation objective (every method's unless it names another): the MAE
+    over ``encoder``, sized by the model block, masked and weighted by the train block."""
+    model = network.model
+    return MAE(encoder, model["decoder_dim"], model["decoder_depth"], model["decoder_heads"],
+               model["decoder_mlp_dim"], network.mask_ratio, network.beta_tactile, network.rec_loss,
+               network.attention)

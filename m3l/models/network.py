@@ -8,6 +8,8 @@ and the MAE as a whole, so a new switch is added in one place and cannot be drop
 
 from __future__ import annotations
 
+import pkgutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -20,7 +22,9 @@ class NetworkConfig:
 
     ``policy_streams`` and ``attention`` come from the method (m3l/methods.py); ``mask_ratio``,
     ``beta_tactile`` and ``rec_loss`` from the train block (docs/fidelity.md#masking,
-    docs/fidelity.md#reconstruction-loss). The defaults are M3L's and the release's.
+    docs/fidelity.md#reconstruction-loss). ``objective`` and ``extractor`` are the method's two
+    replaceable parts (:class:`m3l.methods.Method`), callables or ``"module:attr"`` entry points.
+    The defaults are M3L's and the release's.
     """
 
     model: dict[str, Any]
@@ -29,6 +33,8 @@ class NetworkConfig:
     mask_ratio: float = 0.95
     beta_tactile: float = 10.0
     rec_loss: RecLoss = "all"
+    objective: Callable[..., Any] | str = "m3l.models.mae:reconstruction_objective"
+    extractor: type | str = "m3l.models.policy:M3LExtractor"
 
     @property
     def separate_actor_critic(self) -> bool:
@@ -36,4 +42,15 @@ class NetworkConfig:
         return self.model.get("actor_critic_layers", "shared") == "separate"
 
 
-__all__ = ["NetworkConfig", "RecLoss"]
+def resolve_part(value: Any, part: str) -> Any:
+    """A method's part as an object: a callable as it is, a ``"module:attr"`` entry point imported
+    (the plugin that names it was imported when its spec loaded)."""
+    if not isinstance(value, str):
+        return value
+    try:
+        return pkgutil.resolve_name(value)
+    except (ImportError, AttributeError, ValueError) as err:
+        raise ValueError(f"the method's {part} {value!r} cannot be imported: {err}") from err
+
+
+__all__ = ["NetworkConfig", "RecLoss", "resolve_part"]

@@ -18,7 +18,7 @@ from torch import nn
 
 from m3l.models.encoder import MultimodalEncoder, Transformer, attention_groups
 from m3l.models.mae import MAE
-from m3l.models.network import NetworkConfig
+from m3l.models.network import NetworkConfig, resolve_part
 
 
 def _num_tactile(space: spaces.Dict) -> int:
@@ -51,11 +51,12 @@ class M3LExtractor(BaseFeaturesExtractor):
         encoder = MultimodalEncoder(
             _num_tactile(observation_space), frame_stack, dim, model["depth"], model["heads"], model["mlp_dim"]
         )
-        self.mae = MAE(
-            encoder, model["decoder_dim"], model["decoder_depth"], model["decoder_heads"],
-            model["decoder_mlp_dim"], network.mask_ratio, network.beta_tactile, network.rec_loss,
-            network.attention,
-        )
+        # The objective owns the encoder (its weights are "mae.encoder.*" in every checkpoint),
+        # whichever objective the method names: the name is the paper's objective's.
+        self.mae = resolve_part(network.objective, "objective")(encoder, network)
+        if getattr(self.mae, "encoder", None) is not encoder:
+            raise TypeError(f"the objective {network.objective!r} must keep the encoder it is given as "
+                            "its .encoder (the policy reads it there; docs/extending.md#a-representation-objective)")
         layer = lambda: Transformer(dim, model["policy_layers"], model["heads"], model["mlp_dim"])
         # Registered as "heads": the name these weights carry in every checkpoint's state dict.
         self.add_module("heads", nn.ModuleList([layer(), layer()] if network.separate_actor_critic else [layer()]))
@@ -137,6 +138,11 @@ class M3LPolicy(ActorCriticPolicy):
     ):
         self.network = network
         model = network.model
+        extractor = resolve_part(network.extractor, "extractor")
+        if not (isinstance(extractor, type) and issubclass(extractor, M3LExtractor)):
+            raise TypeError(f"the method's extractor {network.extractor!r} must be a subclass of "
+                            "m3l.models.policy.M3LExtractor (the learner calls its streams, encode and "
+                            "features_from_tokens; docs/extending.md#a-policy-features-extractor)")
         kwargs.setdefault("net_arch", {"pi": list(model["net_arch"]), "vf": list(model["net_arch"])})
         kwargs.setdefault("activation_fn", nn.Tanh)
         kwargs.setdefault("log_std_init", model.get("log_std_init", 0.0))
@@ -145,7 +151,7 @@ class M3LPolicy(ActorCriticPolicy):
             action_space,
             lr_schedule,
             ortho_init=False,
-            features_extractor_class=M3LExtractor,
+            features_extractor_class=extractor,
             features_extractor_kwargs={"network": network},
             share_features_extractor=True,
             normalize_images=False,

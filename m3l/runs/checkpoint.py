@@ -280,6 +280,7 @@ def policy_kwargs(cfg: RunConfig) -> dict[str, Any]:
     return {"network": NetworkConfig(
         model=cfg.model.model_dump(), policy_streams=method.policy_streams, attention=method.attention,
         mask_ratio=cfg.train.mask_ratio, beta_tactile=cfg.train.beta_tactile, rec_loss=cfg.train.rec_loss,
+        objective=method.objective, extractor=method.extractor,
     )}
 
 

@@ -54,11 +54,12 @@ def load_yaml(path: str | Path) -> Any:
         return yaml.load(f, Loader=_Loader)
 
 
-def parse_spec(data: Any, source: str = "spec") -> Spec:
+def parse_spec(data: Any, source: str = "spec", spec_dir: str | Path | None = None) -> Spec:
+    """The validated spec; its plugins are imported first, file paths relative to ``spec_dir``."""
     if not isinstance(data, dict):
         raise SpecError(f"{source}: a spec must be a mapping, got {type(data).__name__}")
     try:
-        return Spec.model_validate(data)
+        return Spec.model_validate(data, context={"spec_dir": spec_dir})
     except ValidationError as err:
         raise SpecError(f"{source}: {_messages_top(err)}") from None
 
@@ -183,7 +184,7 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
             raise SpecError(f"{path}: a spec must be a mapping, got {type(data).__name__}")
         data = apply_overrides(data, overrides)
     source = f"{path} (with {' '.join(overrides)})" if overrides else str(path)
-    return parse_spec(_drop_nulls(data), source)
+    return parse_spec(_drop_nulls(data), source, Path(path).parent)
 
 
 def diff_configs(old: Any, new: Any, prefix: str = "") -> list[str]:

@@ -31,10 +31,12 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    ValidationInfo,
     field_validator,
     model_validator,
 )
 
+from m3l import plugins
 from m3l.catalog import ENV_FIGURE_NAMES, EVAL_CONDITIONS, MAIN_FRAME_STACK, TASK_TABLE
 from m3l.methods import METHODS
 
@@ -169,6 +171,7 @@ class RunConfig(Strict):
     model: ModelConfig
     env: EnvConfig
     variant: str | None = None
+    plugins: dict[str, str] = Field(default_factory=dict, description="plugin -> source hash (m3l.plugins)")
 
     @property
     def run_id(self) -> str:
@@ -184,6 +187,8 @@ class RunConfig(Strict):
         exclude: dict[str, Any] = {}
         if self.variant is None:
             exclude["variant"] = True
+        if not self.plugins:
+            exclude["plugins"] = True
         if self.train.update_threads is None:
             exclude["train"] = {"update_threads"}
         return self.model_dump(mode="json", exclude=exclude or None)
@@ -330,6 +335,10 @@ class LoggingConfig(Strict):
 # --- the whole spec --------------------------------------------------------------------------
 
 class Spec(Strict):
+    # First: a plugin registers the tasks and methods the fields below may name.
+    plugins: dict[str, str] = Field(
+        default_factory=dict, description="modules to import first: import paths or .py files relative to "
+        "the spec file (docs/extending.md); stored as name -> source hash")
     experiment: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")]
     tasks: Annotated[list[str], Field(min_length=1)]
     methods: Annotated[list[str], Field(min_length=1)]
@@ -347,6 +356,19 @@ class Spec(Strict):
     eval: EvalConfig = Field(default_factory=EvalConfig)
     report: ReportConfig = Field(default_factory=ReportConfig)
     logging: LoggingConfig = Field(default_factory=LoggingConfig)
+
+    @field_validator("plugins", mode="before")
+    @classmethod
+    def _import_plugins(cls, value: Any, info: ValidationInfo) -> dict[str, str]:
+        """Import the plugins now, before the names that follow are checked against the tables."""
+        if isinstance(value, str):
+            value = [value]
+        if not isinstance(value, list | dict):
+            raise ValueError(f"plugins must be a list of import paths or file paths, got {value!r}")
+        identities = plugins.load(list(value), (info.context or {}).get("spec_dir"))
+        if isinstance(value, dict) and value != identities:  # a dumped spec, validated again
+            raise ValueError(f"plugins changed since this spec was resolved: {value} -> {identities}")
+        return identities
 
     @model_validator(mode="after")
     def _check(self) -> Spec:
@@ -404,7 +426,7 @@ class Spec(Strict):
                     where = f"task_overrides.{task}.{name}"
                 raise ValueError(f"{where} (task {task}): {_messages(err, name)}") from None
         return RunConfig(experiment=self.experiment, task=task, method=method, seed=seed, variant=variant,
-                         **sections)
+                         plugins=dict(self.plugins), **sections)
 
     def runs(self) -> list[RunConfig]:
         return [self.resolve(t, m, s, v) for t in self.tasks for m in self.methods for v in self.variant_list
