@@ -18,7 +18,7 @@ machine, or the SLURM allocation with ``--launcher slurm``) and the other one wh
 
 Exit status, the same for the same error here and from ``python -m m3l.evaluate``: 0 done; 2 the
 spec or the command is wrong (no such spec, unknown ``--run``, a device this machine lacks, an
-unreadable calibration file); 3 a run directory belongs to another config; 4 a run cannot be used
+unreadable calibration file, a plugin that fails to import or to build: m3l.runs.preflight); 3 a run directory belongs to another config; 4 a run cannot be used
 as it stands (another trainer holds it; it has no, unfinished or unreadable checkpoints:
 corrupt, legacy, another config); 5 refused by the cost guard (nothing was created); 130
 interrupted (Ctrl-C): the message says from which step a rerun of the same command resumes.
@@ -38,6 +38,7 @@ from m3l.evaluation.evaluate import (
     EvalError,
     evaluate_spec,
 )
+from m3l.plugins import PluginError
 from m3l.runs.calibration import CalibrationError
 from m3l.runs.cost import (
     EXIT_COST,
@@ -54,6 +55,7 @@ from m3l.runs.cost import (
 from m3l.runs.device import DeviceError, resolve_device
 from m3l.runs.launch import add_launcher_arguments, launch
 from m3l.runs.lock import RunLockedError, run_lock
+from m3l.runs.preflight import check_plugin_runs
 from m3l.runs.rundir import RunDir
 from m3l.runs.state import run_state
 from m3l.runs.train import (
@@ -104,6 +106,10 @@ def main(argv: list[str] | None = None) -> int:
         local = local_target(spec.slurm, args.calibration_dir, args.calibration)
         cluster = slurm_target(spec.slurm) if args.dry_run or args.launcher == "slurm" else None
     except CalibrationError as err:
+        return _error(err, 2)
+    try:  # a plugin's task and method, tried once: a bad one fails here, before any directory
+        check_plugin_runs(runs)
+    except PluginError as err:
         return _error(err, 2)
     if args.dry_run:
         return _dry_run(runs, args, local, cluster, overrides)

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from m3l.catalog import ENV_FIGURE_TASKS, TASK_TITLES, TASKS
+from m3l.catalog import ENV_FIGURE_TASKS, TASK_TABLE, TASK_TITLES, TASKS
 
 Pair = tuple[np.ndarray, np.ndarray, str]
 
@@ -87,12 +87,13 @@ PROVIDERS: dict[str, Callable[[int, int], Pair]] = {"insertion": _insertion, "do
 
 
 def task_pair(task: str, size: int, pad_resolution: int) -> Pair:
-    """(initial, completed, label) of one task; the task's own figure module wins if it has one."""
+    """(initial, completed, label) of one task: its own figure module, else the figure= it was
+    registered with (a plugin's), else the paper tasks' providers."""
     try:
         module = importlib.import_module(f"m3l.figures.{task}")
     except ImportError:
         module = None
-    own = getattr(module, "initial_and_completed", None)
+    own = getattr(module, "initial_and_completed", None) or getattr(TASK_TABLE.get(task), "figure", None)
     return own(size, pad_resolution) if own is not None else PROVIDERS[task](size, pad_resolution)
 
 

@@ -35,6 +35,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from m3l import plugins
 from m3l.runs import cost
 from m3l.runs.lock import run_lock, slurm_job_id
 from m3l.runs.preemption import StopRequest
@@ -114,8 +115,9 @@ class TrainJob:
         self.grace_s = grace_s
         self.lock_wait_s = lock_wait_s
 
-    def __call__(self, cfg_dict: dict[str, Any], run_dir: str,
-                 logging: dict[str, Any] | None = None) -> dict[str, Any]:
+    def __call__(self, cfg_dict: dict[str, Any], run_dir: str, logging: dict[str, Any] | None = None,
+                 plugin_records: list[dict[str, str]] | None = None) -> dict[str, Any]:
+        plugins.ensure(plugin_records or [])  # first: the run's tasks and methods are a plugin's
         cfg = RunConfig.model_validate(cfg_dict)
         sinks = LoggingConfig.model_validate(logging) if logging is not None else None
         print(f"m3l: {cfg.run_id} -> {run_dir} (job {slurm_job_id()}, "
@@ -230,8 +232,8 @@ def launch(runs: list[RunConfig], spec: Spec, args: argparse.Namespace,
         executor.update_parameters(**_thaw(frozen))
         with executor.batch():
             jobs = [executor.submit(TrainJob(grace_s=grace), cfg.to_dict(),
-                                    str(cfg.run_dir(args.results_root).absolute()),
-                                    sinks) for cfg in cfgs]
+                                    str(cfg.run_dir(args.results_root).absolute()), sinks,
+                                    [p.to_dict() for p in plugins.loaded(cfg.plugins)]) for cfg in cfgs]
         submitted += list(zip(cfgs, jobs, strict=True))
     for cfg, job in submitted:
         print(f"{cfg.run_id}\tjob {job.job_id}\t{cfg.run_dir(args.results_root)}")
