@@ -51,7 +51,7 @@ def press_model(resolution: int) -> mujoco.MjModel:
     world = spec.worldbody
     world.add_light(pos=[0, -0.3, 0.5], dir=[0, 0.5, -1])
     world.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.2, 0.2, 0.01], rgba=[0.8, 0.8, 0.8, 1])
-    world.add_camera(name="front", pos=[0, -0.22, 0.12], xyaxes=[1, 0, 0, 0, 0.45, 0.9], fovy=45)
+    world.add_camera(name="front", pos=[0, -0.26, 0.17], xyaxes=[1, 0, 0, 0, 0.45, 0.9], fovy=45)
     block = world.add_body(name="block", pos=[0, 0, BLOCK_HALF + 0.01])
     block.add_joint(name="block_z", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1], damping=5.0,
                     range=[-0.035, 0.0], limited=mujoco.mjtLimited.mjLIMITED_TRUE)
@@ -148,12 +148,14 @@ def press_figure(size: int, pad_resolution: int) -> tuple[np.ndarray, np.ndarray
     """The task's panel pair for envs.pdf: the start, and the block pressed at its target force."""
     env = TactilePressEnv(pad_resolution=pad_resolution)
     first = env.reset(seed=0)[0]["image"]
-    for _ in range(40):
-        obs, _, done, _, _ = env.step(np.array([-1.0], np.float32))
-        if done:
+    for _ in range(40):  # down until the force is within reach of the target, then hold
+        obs, _, done, _, info = env.step(np.array([-1.0], np.float32))
+        if done or info["force"] > TARGET_FORCE:
             break
+    for _ in range(10):
+        obs, _, done, _, info = env.step(np.array([0.0], np.float32))
     env.close()
-    return first, obs["image"], "pressed" if done else "final"
+    return first, obs["image"], f"pressed: {info['force']:.1f} N (target {TARGET_FORCE:g} N)"
 
 
 gym.register("m3l_examples/TactilePress-v0", entry_point=TactilePressEnv, max_episode_steps=60)

@@ -74,13 +74,13 @@ def load(names: Iterable[str], base: str | Path | None = None) -> dict[str, str]
     """
     names = list(names)
     if len(set(names)) != len(names):
-        raise PluginError(f"plugins: duplicate entries in {names}")
+        raise PluginError(f"duplicate entries in {names}")
     return {name: load_one(name, base).digest for name in names}
 
 
 def load_one(name: str, base: str | Path | None = None) -> Plugin:
     if not isinstance(name, str) or not name.strip():
-        raise PluginError(f"plugins: {name!r} is not a module: write an import path or a .py file path")
+        raise PluginError(f"{name!r} is not a module: write an import path or a .py file path")
     return _load(name, str((Path(base or ".") / name).resolve()) if is_file(name) else name)
 
 
@@ -96,7 +96,7 @@ def _load(name: str, location: str) -> Plugin:
 def _import(name: str, location: str) -> ModuleType:
     """The module, its registrations made under its name; on failure its traceback, then ours."""
     if is_file(name) and not Path(location).is_file():
-        raise PluginError(f"plugins: {name!r}: no such file {location} (a file path is relative to the spec file)")
+        raise PluginError(f"{name!r}: no such file {location} (a file path is relative to the spec file)")
     before = (set(TASK_TABLE), set(METHODS))
     PLUGIN_LOADING.append(name)
     try:
@@ -104,7 +104,7 @@ def _import(name: str, location: str) -> ModuleType:
     except ModuleNotFoundError as err:
         _roll_back(*before)
         if err.name is not None and (location == err.name or location.startswith(err.name + ".")):
-            raise PluginError(f"plugins: no module named {location!r} on this Python's path: install your "
+            raise PluginError(f"no module named {location!r} on this Python's path: install your "
                               "project (pip install -e .), run from its directory, or name the file "
                               f"(e.g. {location.replace('.', '/')}.py)") from None
         raise _failed(name, err) from None
@@ -138,7 +138,7 @@ def _import_file(path: str) -> ModuleType:
 
 def _failed(name: str, err: BaseException) -> PluginError:
     traceback.print_exception(err, file=sys.stderr)
-    return PluginError(f"plugins: {name!r} failed to import ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}); "
+    return PluginError(f"{name!r} failed to import ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}); "
                        "its traceback is above: fix it, or take it out of the spec's plugins list")
 
 
