@@ -9,8 +9,8 @@ importing gymnasium or sb3. Method names live with their presets in :mod:`m3l.me
 
 from __future__ import annotations
 
-from collections.abc import Callable
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 

@@ -95,15 +95,18 @@ def register_method(method: Method) -> Method:
     if not isinstance(method, Method):
         raise RegistrationError(f"register_method takes an m3l.methods.Method, got {type(method).__name__}")
     if method.name in METHODS:
-        first = _ORIGINS.get(method.name) or "the harness"
+        first = ORIGINS.get(method.name) or "the harness"
         raise RegistrationError(f"method {method.name!r} is registered twice (first by {first}, again by "
                                 f"{PLUGIN_LOADING[-1] if PLUGIN_LOADING else 'the harness'}): give it another name")
     METHODS[method.name] = method
-    _ORIGINS[method.name] = PLUGIN_LOADING[-1] if PLUGIN_LOADING else None
+    ORIGINS[method.name] = PLUGIN_LOADING[-1] if PLUGIN_LOADING else None
     return method
 
 
-_ORIGINS: dict[str, str | None] = {}
+ORIGINS: dict[str, str | None] = {}
+"""Method name -> the plugin that registered it (None: the harness), as ``TaskEntry.origin`` is
+for a task: errors name who registered a name first, and a plugin's methods are tried before
+any run starts (m3l.runs.preflight)."""
 
 
 for _method in (

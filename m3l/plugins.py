@@ -28,7 +28,7 @@ from types import ModuleType
 from typing import Any
 
 from m3l.catalog import PLUGIN_LOADING, TASK_TABLE, TASK_TITLES
-from m3l.methods import _ORIGINS, METHODS
+from m3l.methods import METHODS, ORIGINS
 
 
 class PluginError(ValueError):
@@ -150,7 +150,7 @@ def _roll_back(tasks: set[str], methods: set[str]) -> None:
         TASK_TITLES.pop(name, None)
     for name in set(METHODS) - methods:
         del METHODS[name]
-        _ORIGINS.pop(name, None)
+        ORIGINS.pop(name, None)
 
 
 def loaded(identities: dict[str, str] | None) -> list[Plugin]:

@@ -17,7 +17,7 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 DOCS = REPO / "docs"
 
-SCANNED_DIRS = ("m3l", "scripts", "benchmarks", "experiments", "tests", "profiles")
+SCANNED_DIRS = ("m3l", "scripts", "benchmarks", "experiments", "tests", "profiles", "examples")
 SCANNED_FILES = ("README.md", "Snakefile")
 SUFFIXES = {".py", ".sh", ".yaml", ".yml", ".md", ".toml", ".txt", ".cfg"}
 # docs/evidence/ is a record of past runs, kept as it was written; this file spells the patterns.

@@ -33,7 +33,7 @@ TINY_TRAIN = dict(n_envs=1, rollout=8, batch_size=8, n_epochs=1, total_steps=8, 
 @pytest.fixture(autouse=True)
 def registries():
     """Each test imports its plugins into a fresh copy of the tables, as a fresh process would."""
-    saved = [(d, dict(d)) for d in (catalog.TASK_TABLE, catalog.TASK_TITLES, methods.METHODS, methods._ORIGINS,
+    saved = [(d, dict(d)) for d in (catalog.TASK_TABLE, catalog.TASK_TITLES, methods.METHODS, methods.ORIGINS,
                                    plugins._LOADED)]
     records, gym_ids = set(plugins._RECORDS), set(gym.registry)
     yield
@@ -221,8 +221,8 @@ def test_a_custom_extractor_is_the_policys(tmp_path):
 
 
 @pytest.mark.parametrize("sensors,method,features,message", [
-    (2, "maxpool", GOOD_FEATURES, "declares tactile (3, 32, 32) float32, but its first reset returned tactile "
-                                  "(6, 32, 32) float32"),
+    (2, "maxpool", GOOD_FEATURES, ("declares tactile (3, 32, 32) float32, but its first reset returned tactile "
+                                   "(6, 32, 32) float32")),
     (1, "forgetful", GOOD_FEATURES, "must keep the encoder it is given as its .encoder"),
     (1, "maxpool", "z", "its extractor returned features of shape (2, 128, 16), not (batch, features_dim=16)"),
 ])

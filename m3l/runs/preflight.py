@@ -16,7 +16,7 @@ import torch
 
 from m3l.catalog import get_task
 from m3l.envs.factory import make_env
-from m3l.methods import _ORIGINS
+from m3l.methods import ORIGINS
 from m3l.plugins import PluginError
 from m3l.runs.checkpoint import build_policy
 from m3l.spec.schema import RunConfig
@@ -27,7 +27,7 @@ def check_plugin_runs(runs: Sequence[RunConfig]) -> None:
     seen: set[tuple[str, str]] = set()
     for cfg in runs:
         pair = (cfg.task, cfg.method)
-        if pair in seen or (get_task(cfg.task).origin is None and _ORIGINS.get(cfg.method) is None):
+        if pair in seen or (get_task(cfg.task).origin is None and ORIGINS.get(cfg.method) is None):
             continue
         seen.add(pair)
         _try_pair(cfg)

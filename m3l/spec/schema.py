@@ -363,8 +363,8 @@ class Spec(Strict):
         """Import the plugins now, before the names that follow are checked against the tables."""
         if isinstance(value, str):
             value = [value]
-        if not isinstance(value, list | dict):
-            raise ValueError(f"plugins must be a list of import paths or file paths, got {value!r}")
+        if not isinstance(value, list | dict):  # pydantic reports a ValueError as the field's error
+            raise ValueError(f"plugins must be a list of import paths or file paths, got {value!r}")  # noqa: TRY004
         identities = plugins.load(list(value), (info.context or {}).get("spec_dir"))
         if isinstance(value, dict) and value != identities:  # a dumped spec, validated again
             raise ValueError(f"plugins changed since this spec was resolved: {value} -> {identities}")
