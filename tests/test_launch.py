@@ -131,9 +131,10 @@ def test_launch_submits_one_array_per_resource_shape_and_skips_done(tmp_path, mo
     shapes = {ex.params["slurm_cpus_per_task"]: ex for ex in FakeExecutor.instances}
     assert sorted(shapes) == [4, 6]  # fake: 2 envs + 2; fake_hand: 4 envs + 2
     assert len(shapes[4].calls) == 1 and len(shapes[6].calls) == 2  # fake seed0 was done
-    fn, (cfg_dict, run_dir, sinks) = shapes[6].calls[0]
+    fn, (cfg_dict, run_dir, sinks, plugin_records) = shapes[6].calls[0]
     assert isinstance(fn, TrainJob) and cfg_dict["task"] == "fake_hand" and Path(run_dir).is_absolute()
     assert sinks == spec.logging.model_dump(mode="json")  # the logging: block reaches the job
+    assert plugin_records == []  # a spec without plugins sends none (tests/test_plugins.py: with)
     assert shapes[4].kwargs["slurm_max_num_timeout"] == SlurmConfig().max_requeues
     assert str(shapes[4].folder).endswith("fake/slurm/%j")
     out = capsys.readouterr()

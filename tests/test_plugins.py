@@ -116,6 +116,23 @@ def test_plugin_identity_enters_the_hash_only_when_a_spec_names_plugins(tmp_path
     assert run_state(hashes["b"], run_dir).status == "stale"
 
 
+def test_a_slurm_job_imports_the_plugins_of_its_run_and_refuses_an_edited_one(tmp_path):
+    """What launch() hands each job: the plugins' records, imported in the job before its config."""
+    from m3l.runs.launch import TrainJob  # noqa: PLC0415
+
+    spec = load_spec(project(tmp_path))
+    (cfg, *_) = spec.runs()
+    (record,) = [p.to_dict() for p in plugins.loaded(cfg.plugins)]
+    assert record["location"] == str(tmp_path / "my_project" / "plugin.py") and record["name"] == "plugin.py"
+    plugins._LOADED.clear()  # as in the job's fresh interpreter...
+    del catalog.TASK_TABLE["tactile_press"], methods.METHODS["m3l_contrastive"]
+    plugins.ensure([record])  # ...which gets its tasks and methods back from the record alone
+    assert "tactile_press" in catalog.TASK_TABLE and "m3l_contrastive" in methods.METHODS
+    with pytest.raises(plugins.PluginError, match="'plugin.py' changed since its run was configured"):
+        TrainJob()(cfg.to_dict(), str(tmp_path / "run"), None, [dict(record, digest="0" * 16)])
+    assert not (tmp_path / "run").exists()
+
+
 def errors(spec: Path, capsys, *args: str) -> tuple[int, str]:
     code = run_main([str(spec), "--results-root", str(spec.parent / "results"), "--no-progress", *args])
     return code, capsys.readouterr().err
