@@ -18,7 +18,8 @@
 #                 one experiment's figure never stands in for another's target
 #   launcher      how to start a Python module (default "<this interpreter> -m"; tests add fake
 #                 tasks with "python tests/with_fakes.py")
-#   preload       a Python file executed before the spec is read (tests: registers fake tasks)
+#   preload       a Python file executed before the spec is read (tests: registers fake tasks;
+#                 your own tasks and methods belong in the spec's plugins: list instead)
 #   video_episodes  episodes per checkpoint and condition for the videos target (default 1)
 #
 # Reliability (docs/pitfalls.md#snakemake-output-deletion,
@@ -61,7 +62,7 @@ SPEC_PATH = _spec_path(config.get("spec", "experiments/smoke.yaml"))
 ROOT = str(config.get("results_root", "results")).rstrip("/")
 LAUNCH = config.get("launcher", f"{sys.executable} -m")
 VIDEO_EPISODES = int(config.get("video_episodes", 1))
-SPEC = load_spec(SPEC_PATH)
+SPEC = load_spec(SPEC_PATH)  # imports the spec's plugins first, as each job's command does (docs/extending.md)
 FIG_PARENT = str(config.get("figures_dir") or SPEC.report.figures_dir).rstrip("/")
 FIG = str(rp.figures_dir(SPEC, FIG_PARENT))  # <parent>/<experiment>, as m3l.figures.report writes it
 MAIN = SPEC.experiment
