@@ -274,3 +274,11 @@ def test_the_example_spec_runs_through_the_dag(tmp_path):
         assert f"tactile_press,{method}" in summary
     for figure in ("learning_curves", "generalization", "envs"):
         assert (work / "figs" / "press_smoke" / f"{figure}.pdf").read_bytes().startswith(b"%PDF-")
+
+
+def test_the_mae_figure_of_a_method_without_reconstruction_says_why(tmp_path):
+    from m3l.figures.report import ReportError, make_figure  # noqa: PLC0415
+
+    spec_path = project(tmp_path, report=dict(mae=dict(method="m3l_contrastive")))
+    with pytest.raises(ReportError, match="'m3l_contrastive' trains another objective than the MAE's"):
+        make_figure("mae_reconstruction", load_spec(spec_path), spec_path, tmp_path / "results", tmp_path / "figs")

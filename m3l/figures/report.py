@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from m3l.catalog import ENV_FIGURE_NAMES, RESULT_FIGURE_TABLES, RESULT_FIGURES
+from m3l.methods import RECONSTRUCTION, get_method
 from m3l.runs.checkpoint import list_checkpoints
 from m3l.runs.rundir import RunDir
 from m3l.spec.load import add_spec_arguments, load_spec
@@ -235,6 +236,10 @@ def _mae_figure(spec: Spec, results_root: str | Path, out: Path) -> Path:
         mc = spec.report.mae
         raise ReportError(f"report.mae: no run {mc.task or spec.tasks[0]}/{mc.method}/seed"
                           f"{mc.seed if mc.seed is not None else spec.seed_list[0]} in this spec")
+    if get_method(cfg.method).objective != RECONSTRUCTION:  # a plugin's objective reconstructs nothing
+        raise ReportError(f"report.mae.method: {cfg.method!r} trains another objective than the MAE's, so there "
+                          "is no reconstruction to draw: name a method that reconstructs (e.g. m3l), or leave "
+                          "mae_reconstruction out of the figures you ask for")
     refuse_stale_runs(spec, results_root, [cfg])
     found = list_checkpoints(cfg.run_dir(results_root))
     if not found:
