@@ -18,7 +18,7 @@ machine, or the SLURM allocation with ``--launcher slurm``) and the other one wh
 
 Exit status, the same for the same error here and from ``python -m m3l.evaluate``: 0 done; 2 the
 spec or the command is wrong (no such spec, unknown ``--run``, a device this machine lacks, an
-unreadable calibration file); 3 a run directory belongs to another config; 4 a run cannot be used
+unreadable calibration file, a plugin that fails to import or to build: m3l.runs.preflight); 3 a run directory belongs to another config; 4 a run cannot be used
 as it stands (another trainer holds it; it has no, unfinished or unreadable checkpoints:
 corrupt, legacy, another config; a damaged file it reads, named with its line: m3l.files); 5
 refused by the cost guard (nothing was created); 6 a write was refused (disk full, permission
@@ -41,6 +41,7 @@ from m3l.evaluation.evaluate import (
     evaluate_spec,
 )
 from m3l.files import fault_exit
+from m3l.plugins import PluginError
 from m3l.runs.calibration import CalibrationError
 from m3l.runs.cost import (
     EXIT_COST,
@@ -57,6 +58,7 @@ from m3l.runs.cost import (
 from m3l.runs.device import DeviceError, resolve_device
 from m3l.runs.launch import add_launcher_arguments, launch
 from m3l.runs.lock import RunLockedError, run_lock
+from m3l.runs.preflight import check_plugin_runs
 from m3l.runs.rundir import RunDir
 from m3l.runs.state import run_state
 from m3l.runs.train import (
@@ -118,6 +120,10 @@ def _main(argv: list[str] | None) -> int:
         local = local_target(spec.slurm, args.calibration_dir, args.calibration)
         cluster = slurm_target(spec.slurm) if args.dry_run or args.launcher == "slurm" else None
     except CalibrationError as err:
+        return _error(err, 2)
+    try:  # a plugin's task and method, tried once: a bad one fails here, before any directory
+        check_plugin_runs(runs)
+    except PluginError as err:
         return _error(err, 2)
     if args.dry_run:
         return _dry_run(runs, args, local, cluster, overrides)
