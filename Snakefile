@@ -1,9 +1,19 @@
 # The experiment DAG: train -> evaluate -> aggregate -> claims / figures.
 #
-#   snakemake all --cores 2 --config spec=experiments/smoke.yaml     # every figure (the default spec)
-#   snakemake all --cores 2 --config spec=experiments/paper.yaml     # the paper (needs GPUs / a cluster)
-#   snakemake figures/smoke/generalization.pdf --cores 2             # one figure and what it needs
-#   snakemake videos --cores 2 --config spec=experiments/smoke.yaml  # MP4s of evaluated policies
+#   snakemake figures/generalization.pdf                    # one figure of the default spec (the smoke)
+#   snakemake all                                           # every figure and table of it
+#   snakemake all --config spec=experiments/paper.yaml      # the paper (needs GPUs / a cluster)
+#   snakemake figures/smoke/generalization.pdf              # a figure named by its experiment
+#   snakemake videos --config spec=experiments/smoke.yaml   # MP4s of evaluated policies
+#
+# Local runs use every core (profiles/default/config.yaml, which Snakemake reads for this
+# workflow by itself); --cores N sets another number.
+#
+# Figures: each experiment's go to <figures_dir>/<experiment>/<name>.pdf. The bare path
+# <figures_dir>/<name>.pdf (figures/generalization.pdf; `all` builds them too) is a copy of the
+# CONFIGURED experiment's figure: switching --config spec= to another experiment rebuilds it,
+# also where a file of the other experiment is already there
+# (docs/pitfalls.md#snakemake-bare-figure-paths). Every invocation names the experiment it plans.
 #
 # Targets go before --config: it takes every following word as a key=value pair, so Snakemake 9
 # reads "--config spec=... all" as two config entries and no target.
@@ -42,6 +52,7 @@ from pathlib import Path
 if config.get("preload"):
     runpy.run_path(config["preload"])
 
+from m3l.atomic import atomic_write_bytes
 from m3l.catalog import RESULT_FIGURE_TABLES, TABLES
 from m3l.figures import report as rp
 from m3l.runs.rundir import RunDir
@@ -84,6 +95,9 @@ for _exp, (_path, _spec) in SPECS.items():
 
 FIGURES = rp.figure_names(SPEC)
 MAE_RUN = rp.mae_run(SPEC)
+if workflow.is_main_process:  # not again in every cluster job's own Snakemake
+    print(f"m3l: experiment {MAIN} (spec {SPEC_PATH}): {FIG_PARENT}/<figure>.pdf is a copy of "
+          f"{FIG}/<figure>.pdf; runs in {ROOT}/{MAIN}/", file=sys.stderr)
 
 
 def run_dirs(exp):
@@ -110,9 +124,14 @@ wildcard_constraints:
     name="|".join(re.escape(n) for n in FIGURES),
 
 
+localrules:
+    bare_figure,
+
+
 rule all:
     input:
         [f"{FIG}/{name}.pdf" for name in FIGURES],
+        [f"{FIG_PARENT}/{name}.pdf" for name in FIGURES],
         f"{ROOT}/{MAIN}/claims.md",
         [t for exp in SPECS for t in tables(exp)],
 
@@ -197,6 +216,25 @@ rule figure:
     shell:
         "{params.launch} m3l.report {params.spec} --stage figures --figure {wildcards.name} "
         "--results-root {params.root} --figures-dir {params.fig}"
+
+
+# <figures_dir>/<name>.pdf: the configured experiment's figure. The experiment is a param and its
+# figure the input, so Snakemake's params and input rerun triggers (on by default) replace a copy
+# made for another experiment, whatever the files' times; a file Snakemake has no record of (a
+# hand copy, m3l.demo's observations.pdf) is replaced too. A copy, not a link: the PDF stays valid
+# wherever it is sent.
+rule bare_figure:
+    input:
+        f"{FIG}/{{name}}.pdf",
+    output:
+        f"{FIG_PARENT}/{{name}}.pdf",
+    params:
+        experiment=MAIN,
+    message:
+        "{output}: experiment {params.experiment}'s figure, copied from {input}"
+    run:
+        data = Path(input[0]).read_bytes()
+        atomic_write_bytes(output[0], lambda f: f.write(data))
 
 
 # Not part of `all`: MP4s of the evaluated checkpoints of every run of the main spec (m3l.evaluation.video),

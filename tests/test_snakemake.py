@@ -69,7 +69,11 @@ def test_dag_builds_every_figure_and_table(dag):
         data = (work / "figs" / "dag" / f"{name}.pdf").read_bytes()  # <figures_dir>/<experiment>/
         assert data.startswith(b"%PDF-") and b"%%EOF" in data[-64:], name
     assert not (work / "figs" / "dag" / "inhand_tactile.pdf").exists()  # the hand is not a task here
-    assert not list((work / "figs").glob("*.pdf"))
+    # `all` puts the configured experiment's figures at the bare paths too, as copies
+    bare = sorted(p.name for p in (work / "figs").glob("*.pdf"))
+    assert bare == sorted(p.name for p in (work / "figs" / "dag").glob("*.pdf")) and "generalization.pdf" in bare
+    for name in bare:
+        assert (work / "figs" / name).read_bytes() == (work / "figs" / "dag" / name).read_bytes(), name
     summary = pd.read_csv(work / "results" / "dag" / "summary.csv")
     assert set(zip(summary["task"], summary["method"], summary["condition"])) == {
         ("fake", m, c) for m in ("m3l", "end_to_end") for c in ("test", "train")}
@@ -116,3 +120,38 @@ def test_interrupted_training_resumes_from_its_checkpoints(dag):
 
     done = json.loads((run / "done.json").read_text())
     assert done["resumed_from"].endswith("step_32.pt") and done["env_steps"] == 64
+
+
+def test_bare_figure_path_follows_the_configured_spec(dag):
+    """``figs/generalization.pdf`` (the card's ``figures/generalization.pdf``) is the configured
+    experiment's: switching the spec replaces the copy, also when the other experiment's figure is
+    older than it, so that no file time could tell; the dry run names the experiment."""
+    tmp, work, _ = dag
+    bare = work / "figs" / "generalization.pdf"
+    specs = {}
+    for exp, method in (("dag_a", "m3l"), ("dag_b", "end_to_end")):  # two methods: two different PDFs
+        specs[exp] = tmp / f"{exp}.yaml"
+        specs[exp].write_text(yaml.safe_dump(dict(include="main.yaml", experiment=exp, methods=[method])))
+
+    def own(exp: str) -> bytes:
+        return (work / "figs" / exp / "generalization.pdf").read_bytes()
+
+    out = snakemake(work, specs["dag_a"], "figs/generalization.pdf", dry=True)
+    assert planned(out)["train"] == 1 and "experiment dag_a's figure" in out, out[-3000:]
+    snakemake(work, specs["dag_a"], "figs/generalization.pdf")
+    assert bare.read_bytes() == own("dag_a")
+    assert planned(snakemake(work, specs["dag_a"], "figs/generalization.pdf", dry=True)) == {}
+
+    # another experiment: its runs are planned and trained, and the bare path becomes its figure
+    out = snakemake(work, specs["dag_b"], "figs/generalization.pdf", dry=True)
+    assert planned(out)["train"] == 1 and "experiment dag_b's figure" in out
+    snakemake(work, specs["dag_b"], "figs/generalization.pdf")
+    assert bare.read_bytes() == own("dag_b") != own("dag_a")
+
+    # back: dag_a's figure is up to date and older than the copy; only the copy is redone
+    assert (work / "figs" / "dag_a" / "generalization.pdf").stat().st_mtime < bare.stat().st_mtime
+    out = snakemake(work, specs["dag_a"], "figs/generalization.pdf", dry=True)
+    assert planned(out) == {"bare_figure": 1} and "experiment dag_a's figure" in out
+    assert "m3l: experiment dag_a" in out  # the first line of every invocation names it too
+    snakemake(work, specs["dag_a"], "figs/generalization.pdf")
+    assert bare.read_bytes() == own("dag_a")
