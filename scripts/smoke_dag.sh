@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # CI's smoke DAG: experiments/smoke.yaml (+ smoke_framestack.yaml) through the whole Snakefile,
 # train -> evaluate -> aggregate -> claims -> every figure, then checks the outputs:
-#   * every figure of the spec exists and is a valid PDF (header %PDF-, trailer %%EOF);
+#   * every figure of the spec exists and is a valid PDF (header %PDF-, trailer %%EOF), in
+#     figures/<experiment>/ and, as its copy, at the bare path figures/<name>.pdf;
 #   * results/smoke/summary.csv has a row for every task x method x condition of the spec.
 #
 #   bash scripts/smoke_dag.sh [OUT_DIR]
@@ -42,6 +43,9 @@ for name in rp.figure_names(spec):
     data = pdf.read_bytes() if pdf.is_file() else b""
     if not (data.startswith(b"%PDF-") and b"%%EOF" in data[-1024:]):
         problems.append(f"{pdf}: missing or not a valid PDF")
+    bare = out / "figures" / f"{name}.pdf"  # the configured experiment's figure at the card's path
+    if not bare.is_file() or bare.read_bytes() != data:
+        problems.append(f"{bare}: missing or not a copy of {pdf}")
 summary = pd.read_csv(out / "results" / spec.experiment / "summary.csv")
 have = set(zip(summary["task"], summary["method"], summary["condition"]))
 for task in spec.tasks:
@@ -58,6 +62,6 @@ if problems:
     print("smoke DAG check FAILED:\n  " + "\n  ".join(problems))
     sys.exit(1)
 n = len(spec.tasks) * len(spec.methods) * len(spec.eval.conditions)
-print(f"smoke DAG check passed: {len(rp.figure_names(spec))} figures are valid PDFs; "
+print(f"smoke DAG check passed: {len(rp.figure_names(spec))} figures are valid PDFs (and at their bare paths); "
       f"summary.csv has all {n} task x method x condition rows")
 PY

@@ -18,10 +18,11 @@ WITH_FAKES = REPO / "tests" / "with_fakes.py"
 pytestmark = pytest.mark.skipif(shutil.which("snakemake") is None, reason="snakemake not installed")
 
 
-def snakemake(workdir: Path, spec: Path, *targets: str, dry: bool = False) -> str:
+def snakemake(workdir: Path, spec: Path, *targets: str, dry: bool = False, cores: str | None = "2") -> str:
+    """``cores=None``: no --cores, as the README's command (the workflow profile sets them)."""
     # targets before --config: --config takes every following word as key=value
-    cmd = ["snakemake", *targets, "-s", str(REPO / "Snakefile"), "--directory", str(workdir), "--cores", "2",
-           "--config", f"spec={spec}", "results_root=results", "figures_dir=figs",
+    cmd = ["snakemake", *targets, "-s", str(REPO / "Snakefile"), "--directory", str(workdir),
+           *(["--cores", cores] if cores else []), "--config", f"spec={spec}", "results_root=results", "figures_dir=figs",
            f"launcher={sys.executable} {WITH_FAKES}", f"preload={WITH_FAKES}"]
     if dry:
         cmd.append("--dry-run")
@@ -131,7 +132,7 @@ def test_bare_figure_path_follows_the_configured_spec(dag):
     specs = {}
     for exp, method in (("dag_a", "m3l"), ("dag_b", "end_to_end")):  # two methods: two different PDFs
         specs[exp] = tmp / f"{exp}.yaml"
-        specs[exp].write_text(yaml.safe_dump(dict(include="main.yaml", experiment=exp, methods=[method])))
+        specs[exp].write_text(yaml.safe_dump({"include": "main.yaml", "experiment": exp, "methods": [method]}))
 
     def own(exp: str) -> bytes:
         return (work / "figs" / exp / "generalization.pdf").read_bytes()
@@ -153,5 +154,16 @@ def test_bare_figure_path_follows_the_configured_spec(dag):
     out = snakemake(work, specs["dag_a"], "figs/generalization.pdf", dry=True)
     assert planned(out) == {"bare_figure": 1} and "experiment dag_a's figure" in out
     assert "m3l: experiment dag_a" in out  # the first line of every invocation names it too
-    snakemake(work, specs["dag_a"], "figs/generalization.pdf")
-    assert bare.read_bytes() == own("dag_a")
+    out = snakemake(work, specs["dag_a"], "figs/generalization.pdf", cores=None)  # as the README types it
+    assert "workflow specific profile" in out and bare.read_bytes() == own("dag_a")
+
+
+def test_readme_and_ci_run_the_cards_commands_as_written():
+    """The README's first lines show the two commands of the design card, beside the set-up; CI
+    starts the smoke reproduction with the first, as a command, not in a comment."""
+    head = (REPO / "README.md").read_text().splitlines()[:25]
+    for command in ("snakemake figures/generalization.pdf", "python -m m3l.run spec.yaml",
+                    "bash scripts/setup.sh", "bash scripts/test.sh"):
+        assert any(line.startswith(command + " ") or line == command for line in head), command
+    ci = [line.split("#")[0].strip() for line in (REPO / ".ci" / "run").read_text().splitlines()]
+    assert "snakemake figures/generalization.pdf" in ci

@@ -27,6 +27,7 @@ import json
 import os
 import platform
 import re
+import subprocess
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -83,8 +84,20 @@ def gpu_info() -> tuple[str | None, float | None]:
     return props.name, round(props.total_memory / 1e9, 1)
 
 
+def gpu_driver() -> str | None:
+    """The NVIDIA driver's version (``nvidia-smi``), or None: torch reports the CUDA runtime it was
+    built with, not the driver, and a figure measured under one driver may not hold under another."""
+    try:
+        out = subprocess.run(["nvidia-smi", "--query-gpu=driver_version", "--format=csv,noheader"],
+                             capture_output=True, text=True, timeout=30, check=True).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.splitlines()[0].strip() if out.strip() else None
+
+
 def this_machine() -> dict[str, Any]:
-    """The fingerprinted fields of this machine, then what is only recorded (host, date, MuJoCo)."""
+    """The fingerprinted fields of this machine, then what is only recorded (host, date, MuJoCo,
+    the GPU driver and cuDNN)."""
     import mujoco
     import torch
 
@@ -96,6 +109,8 @@ def this_machine() -> dict[str, Any]:
         "torch": str(torch.__version__), "cuda": torch.version.cuda,
         "node_cores": os.cpu_count(), "host": platform.node(), "mujoco": mujoco.__version__,
         "python": platform.python_version(), "mujoco_gl": os.environ.get("MUJOCO_GL"),
+        "gpu_driver": gpu_driver() if gpu else None,
+        "cudnn": torch.backends.cudnn.version() if gpu else None,
     }
 
 
@@ -189,6 +204,9 @@ def label(kind: str, params: dict[str, Any]) -> str:
         if kind == "scaling":
             text += f", {params['n_envs']} {params['vec_env']} envs"
         return f"{kind}[{text}]"
+    if kind == "end_to_end":  # scripts/gpu_check.sh: one short training through m3l.run, timed whole
+        return (f"end_to_end_{params['device']}[{params['run_id']}, {params['env_steps']:,} env steps, "
+                f"{params['n_envs']} envs, {params['amp']}]")
     m = params["model"]
     streams = "all" if params["policy_streams"] == "all" else "image"
     text = (f"{params['state_type']}, policy {streams}, {'mae' if params['reconstruction'] else 'no mae'}, "
@@ -207,7 +225,7 @@ def label(kind: str, params: dict[str, Any]) -> str:
 class Entry:
     """One measured constant: its median and spread over ``n`` timed samples."""
 
-    kind: str  # env | scaling | update | inference | python_start
+    kind: str  # env | scaling | update | inference | python_start | end_to_end (recorded, not used)
     params: dict[str, Any]
     value: float  # env: steps/s of one process; scaling: fraction; update: samples/s; inference: s/call
     unit: str
