@@ -125,6 +125,12 @@ def test_bad_inputs_name_the_allowed_values(make_env):
         HandRotateEnv(render_mode="human")
     with pytest.raises(ValueError, match="render_size must be a positive integer"):
         HandRotateEnv(render_size=0)
+    with pytest.raises(ValueError, match=r"image_mode='480'.*'release', 'fast'"):
+        HandRotateEnv(image_mode="480")
+    with pytest.raises(ValueError, match=r"collision='hull'.*'mesh', 'capsules'"):
+        HandRotateEnv(collision="hull")
+    with pytest.raises(ValueError, match=r"normal_sign='positive'.*'release', 'plugin'"):
+        HandRotateEnv(normal_sign="positive")
     env = make_env(state_type="touch")
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"action must have shape \(20,\)"):
@@ -232,8 +238,9 @@ def test_layout_table_matches_the_reference():
     assert len(hand.SENSOR_NAMES) == 17
 
 
-def test_each_sensor_lands_where_the_layout_says(make_env):
-    env = make_env(state_type="touch")
+@pytest.mark.parametrize("normal_sign", ["release", "plugin"])
+def test_each_sensor_lands_where_the_layout_says(make_env, normal_sign):
+    env = make_env(state_type="touch", normal_sign=normal_sign)
     env.reset(seed=0)
     model, data = env.model, env.data
     expected = np.zeros((3, 32, 32), dtype=np.float32)
@@ -241,13 +248,18 @@ def test_each_sensor_lands_where_the_layout_says(make_env):
         sid = model.sensor(f"touch:{key}").id
         adr = model.sensor_adr[sid]
         # Raw plugin layout: [channel (normal, tangent x, tangent y)][row][col]; a distinct,
-        # signed value per sensor, channel and taxel.
+        # signed value per sensor, channel and taxel (normals of both signs).
         raw = (i + 1) * 100 + np.arange(27, dtype=np.float64).reshape(3, 3, 3)
         raw[1:] *= -1
+        raw[0, 0] *= -1
         data.sensordata[adr : adr + 27] = raw.ravel()
         row, col = EXPECTED_LAYOUT[key]
-        # m3l channels: (shear x, shear y, normal) = raw (1, 2, 0)
-        expected[:, row : row + 3, col : col + 3] = symlog(raw[[1, 2, 0]])
+        # m3l channels: (shear x, shear y, normal) = raw (1, 2, 0); the release's convention
+        # writes every normal reading as negative pressure, shear keeps its sign.
+        m3l = raw[[1, 2, 0]]
+        if normal_sign == "release":
+            m3l[2] = -np.abs(m3l[2])
+        expected[:, row : row + 3, col : col + 3] = symlog(m3l)
     np.testing.assert_allclose(env.tactile(), expected, rtol=1e-6)
     # Everything outside the 17 blocks is padding.
     mask = np.zeros((32, 32), bool)
@@ -280,12 +292,13 @@ def test_sensors_see_the_block_while_the_hand_touches_it(make_env):
     assert link_seen / link_events >= 0.95
 
 
-def test_normal_channel_is_pressure(make_env):
+def test_normal_channel_reads_pressure_as_negative(make_env):
     env = make_env(state_type="touch")
     env.reset(seed=0)
     normal = env.step(np.zeros(20))[0]["tactile"][2]
     row, col = EXPECTED_LAYOUT["palm"]
-    assert normal[row : row + 3, col : col + 3].max() > 0  # the block rests on the palm
+    assert normal[row : row + 3, col : col + 3].min() < 0  # the block rests on the palm
+    assert normal.max() == 0
 
 
 # --------------------------------------------------------------------------- conditions
@@ -318,14 +331,21 @@ def test_test_condition_doubles_mass_and_moves_the_camera(make_env):
     assert np.abs(a.astype(int) - b).mean() > 2.0
 
 
-def test_policy_image_uses_the_low_poly_forearm_and_render_the_detailed_one(make_env):
-    env = make_env(state_type="vision", render_mode="rgb_array", width=96, height=96)
+def test_fast_image_uses_the_low_poly_forearm_and_the_others_the_detailed_one(make_env):
+    faithful = make_env(state_type="vision")
+    assert faithful._scene_option.geomgroup[hand.DETAIL_VIEW_GROUP] == 1
+    assert faithful._scene_option.geomgroup[hand.POLICY_VIEW_GROUP] == 0
+    assert faithful._renderer.width == hand.RELEASE_RENDER_SIZE
+    env = make_env(
+        state_type="vision", render_mode="rgb_array", width=96, height=96, image_mode="fast"
+    )
     env.reset(seed=0)
     model = env.model
     assert model.geom("robot0:V_forearm").group == hand.DETAIL_VIEW_GROUP
     assert model.geom("m3l:V_forearm_lowpoly").group == hand.POLICY_VIEW_GROUP
     assert env._scene_option.geomgroup[hand.POLICY_VIEW_GROUP] == 1
     assert env._scene_option.geomgroup[hand.DETAIL_VIEW_GROUP] == 0
+    assert env._renderer.width == 64 and env.image().shape == (64, 64, 3)
     frame = env.render()
     assert frame.shape == (96, 96, 3)
     viewer = env.mujoco_renderer._get_viewer("rgb_array")
@@ -341,18 +361,19 @@ def test_golden_physics_after_reset_seed_0(make_env):
 
     Recorded with mujoco 3.3.7 and gymnasium-robotics 1.4.2 (docs/pitfalls.md#mujoco-version-drift:
     a collision-default change once multiplied the insertion contacts by four with no other
-    symptom).
+    symptom). Re-recorded when the hand began to collide with its meshes and to write the normal
+    channel as negative pressure (the release's, docs/fidelity.md#hand).
     """
     env = make_env(state_type="touch")
     env.reset(seed=0)
     for _ in range(10):
         obs, *_, info = env.step(np.zeros(20))
     assert env.data.ncon == 4
-    assert float(obs["tactile"].sum()) == pytest.approx(1.6379534, rel=1e-4)
-    assert float(np.abs(obs["tactile"]).sum()) == pytest.approx(1.8699150, rel=1e-4)
+    assert float(obs["tactile"].sum()) == pytest.approx(-0.9656652, rel=1e-4)
+    assert float(np.abs(obs["tactile"]).sum()) == pytest.approx(1.9531621, rel=1e-4)
     block = env.data.qpos[env._object_qpos : env._object_qpos + 7]
     np.testing.assert_allclose(
-        block, [1.0030395, 0.8809104, 0.1642302, 0.9181382, 0.0302271, -0.0203077, 0.3945835],
+        block, [1.0031909, 0.8757208, 0.1682647, 0.9137281, 0.0811349, -0.0417101, 0.3959525],
         atol=1e-5,
     )
-    assert info["rotation_error"] == pytest.approx(2.8154107, abs=1e-5)
+    assert info["rotation_error"] == pytest.approx(2.8225629, abs=1e-5)

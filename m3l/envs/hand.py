@@ -1,63 +1,38 @@
 """Tactile in-hand cube rotation, ``m3l/HandRotate-v0`` (paper section 5.3, appendix E).
 
 The task is gymnasium-robotics' Shadow-hand block env (``MujocoHandBlockEnv``), subclassed, not
-forked: the stock XML is loaded with ``MjSpec`` and edited in Python before compiling.
+forked; its model edits (sensors, the release's look and mesh collision, goal mocap) are in
+``m3l/envs/hand_scene.py``. This module is the task: reset, step, reward, and the observation.
 
-What the edits are, and why:
-
-* **17 touch_grid sensors** (3x3, fov 90x90, 3 channels) on the distal, middle and proximal
-  phalanges of the five fingers, the little-finger metacarpal and the palm, oriented as the
-  release's (each looks into the palm side: -y for the fingers and the palm, -x for the thumb).
-* **Phalanx sites 3 mm dorsal of the capsule axis.** The plugin only sees contacts in the
-  hemisphere in front of its site. On the release's placements (on the stock capsule's axis) a
-  fingertip poking the block with its end cap touches on that hemisphere's horizon or just behind
-  it: in random play 11-26% of the distal contact steps gave an empty map. Moving each phalanx
-  site 3 mm toward the back of the finger (still inside the capsule) puts the cap in view (0-3%
-  empty) and loses only the dorsal surface. Palm and metacarpal sites are the release's.
-* **The stock collision geometry is kept.** With it every hand-block contact in random play lands
-  on a sensed body (the wrist, forearm and knuckles never touched the block), and the shape and
-  dynamics stay gymnasium-robotics'. We tried two richer variants and dropped them: splitting the
-  phalanx capsules into co-axial segments (+37% contacts, per-link lit taxels 1.0 -> 1.1) and
-  palmar pads of 3x3 boxes (2.7x the contacts and dearer physics per step, lit 1.0 -> 1.5, and
-  a flat pad puts most contacts in the middle column of a +-90 degree sensor). A rigid phalanx
-  touches a rigid block at one or two points, so a 3x3 map lights about one taxel per link; the
-  grid tells where on the hand and in which direction, not a pressure distribution.
-* **Goal block as a mocap body.** The stock goal block is a free body that falls between renders
-  and is put back with ``mj_forward`` before every frame. As a mocap body it stays where it is put
-  at reset, so a frame needs no extra forward pass (``nq`` is 31, not the stock 38).
-* **A cheaper policy image.** One persistent 64x64 renderer (no 480x480 render and resize), the
-  release's free camera. On a software rasteriser (Mesa's llvmpipe) the frame cost is the hand's
-  triangles: the 18.7k-triangle forearm mesh was a large share of it and, at 64x64, aliased into
-  speckle, so the policy image draws the forearm's 906-triangle convex hull (the stock collision
-  mesh) instead; ``render()`` keeps the detailed one. Multisampling is off by default (it
-  multiplies the frame time on llvmpipe; edges are aliased); ``antialias=True`` restores the
-  stock 4x.
-* **Physics flags set explicitly** (native CCD off, multi-CCD off, impratio 0.1 as the release) so
-  the contact set does not drift with MuJoCo's changing defaults
-  (docs/pitfalls.md#mujoco-version-drift).
+* **The policy image as the release's** (``image_mode="release"``, the default): the release's free
+  camera rendered at 480 x 480 with the stock 4x multisampling and the detailed forearm, then
+  resized to 64 x 64 with OpenCV's area interpolation, as its resize wrapper did.
+  ``image_mode="fast"`` renders 64 x 64 directly (no multisampling unless ``antialias=True``, the
+  low-poly forearm): several times cheaper on a software rasteriser, a different picture (README,
+  Benchmarks; docs/fidelity.md#hand).
+* **The normal channel as the release's** (``normal_sign="release"``, the default): pressure reads
+  negative. touch_grid flips a contact's force by the ids of the two bodies, but MuJoCo orders a
+  contact's geoms by geom type, so the sign of a reading is an accident of the geometry: the
+  release's mesh-vs-box contacts come out negative, the stock capsule-vs-box ones positive. The
+  harness writes the normal as -|binned normal force| on every taxel; ``normal_sign="plugin"``
+  keeps the plugin's raw sign (docs/fidelity.md#hand).
+* **Sensors computed on the last substep only**, the one that is observed.
 
 The policy sees the goal only through the image (the goal block drawn +0.15 m in x), so the
 observation has no goal vector: ``image`` uint8 (64, 64, 3) and/or ``tactile`` float32 (3, 32, 32).
-
-The task is one module because its model edits (sensor sites, goal mocap, forearm views), the
-taxel canvas and the reward share the edited model's ids; split, each would reach into the others.
 """
 
 from __future__ import annotations
 
-import os
-from dataclasses import dataclass
 from typing import Any, ClassVar
 
+import cv2
 import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import EzPickle
-from gymnasium_robotics.envs.shadow_dexterous_hand.manipulate_block import (
-    MANIPULATE_BLOCK_XML,
-    MujocoHandBlockEnv,
-)
+from gymnasium_robotics.envs.shadow_dexterous_hand.manipulate_block import MujocoHandBlockEnv
 from gymnasium_robotics.utils import rotations
 
 from m3l.catalog import CONDITIONS, IMAGE_SIZE, STATE_TYPES, TACTILE_SIZE
@@ -67,8 +42,25 @@ from m3l.envs.common import (
     uses_touch,
     uses_vision,
 )
+from m3l.envs.hand_scene import (
+    COLLISIONS,
+    DETAIL_VIEW_GROUP,
+    POLICY_VIEW_GROUP,
+    SENSOR_NAMES,
+    TACTILE_LAYOUT,
+    TACTILE_LINKS,
+    TEST_MASS_SCALE,
+    build_model,
+)
 from m3l.envs.rendering import CameraRenderer
-from m3l.envs.tactile import TouchGridReader, add_touch_grid, pack_maps, symlog
+from m3l.envs.tactile import TouchGridReader, pack_maps, symlog
+
+__all__ = [
+    "COLLISIONS", "DETAIL_VIEW_GROUP", "GOAL_QUAT", "IMAGE_MODES", "NORMAL_SIGNS",
+    "POLICY_VIEW_GROUP", "RELEASE_RENDER_SIZE", "ROTATION_THRESHOLD", "SENSOR_NAMES",
+    "TACTILE_LAYOUT", "TACTILE_LINKS", "TEST_CAMERA_DELTA", "TEST_MASS_SCALE", "HandRotateEnv",
+    "build_model", "camera_pose", "rotation_distance",
+]
 
 # The release's fixed goal: a rotation of about -114.8 degrees about world z
 # (docs/fidelity.md#hand).
@@ -82,80 +74,10 @@ TRAIN_CAMERA = {"distance": 0.5, "azimuth": 55.0, "elevation": -25.0, "lookat": 
 # Test condition. The paper only says "slightly perturb the camera pose" and gives no values; these
 # are ours: a small orbit of the same free camera about the same look-at point.
 TEST_CAMERA_DELTA = {"distance": 0.005, "azimuth": 4.0, "elevation": -3.0}
-TEST_MASS_SCALE = 2.0  # the paper's "double the mass of the cube" (0.0709 kg -> 0.1418 kg)
 
-# Geom groups of the two forearm visuals (MuJoCo shows groups 0-2 by default; the stock hand uses
-# 0 (floor, block), 1 (visual meshes), 2 (goal block) and 4 (collision geoms)).
-POLICY_VIEW_GROUP = 3  # low-poly forearm, drawn only in the policy's 64x64 image
-DETAIL_VIEW_GROUP = 5  # the stock 18.7k-triangle forearm, drawn only by ``render()``
-
-TOUCH_FOV = (90.0, 90.0)  # the release's: the whole palmar hemisphere, 60 degrees per bin
-TOUCH_GRID = (3, 3)
-# How far each phalanx's sensor site sits toward the back of the finger from the capsule axis.
-SITE_DORSAL_SHIFT = 0.003
-
-
-@dataclass(frozen=True)
-class TactileLink:
-    """One sensed link: its body, its sensor site, which way the sensor looks, its canvas slot.
-
-    ``site_pos`` is in the link body's frame (the release's; phalanges moved dorsally).
-    ``palm_axis`` is the body axis whose negative side is the palm side: "y" for the fingers, the
-    palm and the metacarpal, "x" for the thumb. ``canvas`` is the (row, col) of the map's top-left
-    taxel on the 32x32 map.
-    """
-
-    body: str
-    site_pos: tuple[float, float, float]
-    palm_axis: str
-    canvas: tuple[int, int]
-
-
-def _site_pos(kind: str, z: float) -> tuple[float, float, float]:
-    """The release's site height on the link, moved ``SITE_DORSAL_SHIFT`` toward the back."""
-    return (SITE_DORSAL_SHIFT, 0.0, z) if kind == "thumb" else (0.0, SITE_DORSAL_SHIFT, z)
-
-
-def _tactile_links() -> dict[str, TactileLink]:
-    """The release's 17 sensors and layout (docs/fidelity.md#hand): rows distal 8, middle 11,
-    proximal 14; metacarpal and palm below; columns little, ring, middle, fore finger, thumb from
-    left to right."""
-    columns = {"lf": 2, "rf": 8, "mf": 14, "ff": 20, "th": 27}
-    rows = {"distal": 8, "middle": 11, "proximal": 14}
-    site_z = {
-        "finger": {"proximal": 0.022, "middle": 0.0125, "distal": 0.017},
-        "thumb": {"proximal": 0.02, "middle": 0.014, "distal": 0.02},
-    }
-    links = {}
-    for f in ("ff", "mf", "rf", "lf", "th"):
-        kind = "thumb" if f == "th" else "finger"
-        for phalanx in ("distal", "middle", "proximal"):
-            links[f"{f}{phalanx}"] = TactileLink(
-                body=f"robot0:{f}{phalanx}",
-                site_pos=_site_pos(kind, site_z[kind][phalanx]),
-                palm_axis="x" if f == "th" else "y",
-                canvas=(rows[phalanx], columns[f]),
-            )
-    links["lfmetacarpal"] = TactileLink("robot0:lfmetacarpal", (-0.016, 0.0, 0.012), "y", (17, 2))
-    links["palm"] = TactileLink("robot0:palm", (0.0, 0.0, 0.05), "y", (20, 14))
-    return links
-
-
-TACTILE_LINKS: dict[str, TactileLink] = _tactile_links()
-TACTILE_LAYOUT: dict[str, tuple[int, int]] = {k: v.canvas for k, v in TACTILE_LINKS.items()}
-SENSOR_NAMES: tuple[str, ...] = tuple(f"touch:{k}" for k in TACTILE_LINKS)
-
-
-def site_quat(link: TactileLink) -> np.ndarray:
-    """Orientation of a link's sensor site; the sensor looks along the site's -z.
-
-    The site's +z is the link's dorsal axis (+y fingers, +x thumb), so the sensor looks into the
-    palm side. This is the minimal rotation from z, as the release's ``zaxis``, so finger sites keep
-    the body's x axis (map columns run across the finger) and thumb sites keep its y axis.
-    """
-    if link.palm_axis == "y":  # -90 degrees about x: z -> +y
-        return np.array([np.cos(-np.pi / 4), np.sin(-np.pi / 4), 0.0, 0.0])
-    return np.array([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0])  # +90 about y: z -> +x
+IMAGE_MODES = ("release", "fast")
+RELEASE_RENDER_SIZE = 480  # the release rendered this, then resized to the observation size
+NORMAL_SIGNS = ("release", "plugin")
 
 
 def camera_pose(condition: str) -> dict[str, Any]:
@@ -169,55 +91,14 @@ def camera_pose(condition: str) -> dict[str, Any]:
     return pose
 
 
-def build_model(condition: str = "train") -> mujoco.MjModel:
-    """Compile the stock block scene with the tactile sites and sensors and the test changes."""
+def _check_arguments(
+    state_type: str, condition: str, render_mode: str | None, render_size: int
+) -> None:
+    check_choice("state_type", state_type, STATE_TYPES)
     check_choice("condition", condition, CONDITIONS)
-    import gymnasium_robotics
-
-    path = os.path.join(
-        os.path.dirname(gymnasium_robotics.__file__), "envs", "assets", MANIPULATE_BLOCK_XML
-    )
-    spec = mujoco.MjSpec.from_file(path)
-
-    spec.option.impratio = 0.1
-    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_NATIVECCD
-    spec.option.enableflags &= ~int(mujoco.mjtEnableBit.mjENBL_MULTICCD)
-
-    for key, link in TACTILE_LINKS.items():
-        site = f"touch:{key}"
-        spec.body(link.body).add_site(
-            name=site, pos=link.site_pos, quat=site_quat(link), size=[0.002] * 3, group=5
-        )
-        add_touch_grid(spec, site=site, name=site, size=TOUCH_GRID, fov=TOUCH_FOV)
-
-    # The policy's image draws the forearm with its 906-triangle collision hull instead of the
-    # 18.7k-triangle visual mesh: on llvmpipe that mesh alone is a large share of the frame time,
-    # and at 64x64 its details only alias into speckle. ``render()`` (figures) still draws the
-    # detailed one.
-    detailed = spec.geom("robot0:V_forearm")
-    detailed.group = DETAIL_VIEW_GROUP
-    lowpoly = spec.body("robot0:forearm").add_geom(
-        name="m3l:V_forearm_lowpoly",
-        type=mujoco.mjtGeom.mjGEOM_MESH,
-        meshname="robot0:forearm_cvx",
-        pos=list(detailed.pos),
-        material=detailed.material,
-        contype=0,
-        conaffinity=0,
-        mass=0.0,
-        group=POLICY_VIEW_GROUP,
-    )
-    lowpoly.alt.type = detailed.alt.type  # the stock XML poses it with euler angles
-    lowpoly.alt.euler = detailed.alt.euler
-
-    # Goal block: mocap instead of a free body, so it stays put without a forward pass per frame.
-    target = spec.body("target")
-    spec.delete(spec.joint("target:joint"))
-    target.mocap = True
-
-    if condition == "test":
-        spec.geom("object").density *= TEST_MASS_SCALE
-    return spec.compile()
+    check_choice("render_mode", render_mode, (None, "rgb_array"))
+    if not isinstance(render_size, int) or isinstance(render_size, bool) or render_size < 1:
+        raise ValueError(f"render_size must be a positive integer, got {render_size!r}")
 
 
 def rotation_distance(quat_a: np.ndarray, quat_b: np.ndarray) -> np.ndarray:
@@ -249,12 +130,15 @@ class HandRotateEnv(MujocoHandBlockEnv):
         width: int = 480,
         height: int = 480,
         antialias: bool = False,
+        image_mode: str = "release",
+        collision: str = "mesh",
+        normal_sign: str = "release",
     ) -> None:
-        check_choice("state_type", state_type, STATE_TYPES)
-        self.condition = check_choice("condition", condition, CONDITIONS)
-        check_choice("render_mode", render_mode, (None, "rgb_array"))
-        if not isinstance(render_size, int) or isinstance(render_size, bool) or render_size < 1:
-            raise ValueError(f"render_size must be a positive integer, got {render_size!r}")
+        _check_arguments(state_type, condition, render_mode, render_size)
+        self.condition = condition
+        self.image_mode = check_choice("image_mode", image_mode, IMAGE_MODES)
+        self.collision = check_choice("collision", collision, COLLISIONS)
+        self.normal_sign = check_choice("normal_sign", normal_sign, NORMAL_SIGNS)
         self.state_type = state_type
         self.render_size = render_size
         self.antialias = bool(antialias)
@@ -270,7 +154,8 @@ class HandRotateEnv(MujocoHandBlockEnv):
             height=height,
         )
         EzPickle.__init__(
-            self, state_type, condition, render_size, render_mode, width, height, antialias
+            self, state_type, condition, render_size, render_mode, width, height, antialias,
+            image_mode, collision, normal_sign,
         )
 
         # The stock __init__ set the goal-aware space; ours is what the policy gets.
@@ -286,20 +171,25 @@ class HandRotateEnv(MujocoHandBlockEnv):
         self._object_qpos = self.model.jnt_qposadr[self.model.joint("object:joint").id]
         self._target_mocap = self.model.body_mocapid[self.model.body("target").id]
         self._link_of_body = {self.model.body(v.body).id: k for k, v in TACTILE_LINKS.items()}
-
-        self._reader = TouchGridReader(self.model, SENSOR_NAMES, apply_symlog=False)
-        self._canvas_index, self._canvas_src = self._build_canvas_index()
-        if not self._use_touch:  # nothing reads the sensors: skip their cost entirely
-            self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
-
+        self._setup_touch()
         self._renderer: mujoco.Renderer | None = None
         self._camera: mujoco.MjvCamera | None = None
         if self._use_vision:
-            self._setup_view(render_size, antialias)
+            self._setup_view()
 
-    def _setup_view(self, render_size: int, antialias: bool) -> None:
-        """The policy's camera at this condition's pose, drawing the low-poly forearm (group 3)."""
-        self._renderer = self._make_renderer(render_size, antialias)
+    def _setup_touch(self) -> None:
+        self._reader = TouchGridReader(self.model, SENSOR_NAMES, apply_symlog=False)
+        self._canvas_index, self._canvas_src = self._build_canvas_index()
+        # Which of the gathered values are normal forces: channel 2 of each sensor's (3, 3, 3).
+        self._is_normal = (self._canvas_src // 9) % 3 == 2
+        if not self._use_touch:  # nothing reads the sensors: skip their cost entirely
+            self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
+
+    def _setup_view(self) -> None:
+        """The policy's camera at this condition's pose; the forearm visual of the image mode."""
+        faithful = self.image_mode == "release"
+        size = RELEASE_RENDER_SIZE if faithful else self.render_size
+        self._renderer = self._make_renderer(size, antialias=faithful or self.antialias)
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         self._camera.distance = self.camera_config["distance"]
@@ -307,29 +197,29 @@ class HandRotateEnv(MujocoHandBlockEnv):
         self._camera.elevation = self.camera_config["elevation"]
         self._camera.lookat[:] = self.camera_config["lookat"]
         self._scene_option = mujoco.MjvOption()
-        self._scene_option.geomgroup[POLICY_VIEW_GROUP] = 1
+        self._scene_option.geomgroup[DETAIL_VIEW_GROUP if faithful else POLICY_VIEW_GROUP] = 1
 
     # ------------------------------------------------------------------ model and state
     def _initialize_simulation(self) -> None:
         """The stock loader, with our edited model in place of ``MjModel.from_xml_path``."""
-        self.model = build_model(self.condition)
+        self.model = build_model(self.condition, self.collision)
         self.data = mujoco.MjData(self.model)
         self._model_names = self._utils.MujocoModelNames(self.model)
-        self.model.vis.global_.offwidth = self.width
-        self.model.vis.global_.offheight = self.height
+        self.model.vis.global_.offwidth = max(self.width, RELEASE_RENDER_SIZE)
+        self.model.vis.global_.offheight = max(self.height, RELEASE_RENDER_SIZE)
         self._env_setup(initial_qpos=self.initial_qpos)
         self.initial_time = self.data.time
         self.initial_qpos = np.copy(self.data.qpos)
         self.initial_qvel = np.copy(self.data.qvel)
 
     def _make_renderer(self, size: int, antialias: bool) -> mujoco.Renderer:
-        """One persistent renderer at the observation size (no 480x480 render and resize).
+        """One persistent renderer for the policy image.
 
         Its GL buffers are sized from the model's offscreen settings when it is created, so these
-        are set to the observation size for it alone and put back for the stock 480x480
-        ``render()``, which builds its own context later. Multisampling multiplies llvmpipe's
-        frame time (README, Benchmarks), so it is off by default (the image statistics differ:
-        edges are aliased); ``antialias=True`` keeps the stock 4x.
+        are set for it alone and put back for the stock ``render()``, which builds its own context
+        later. The faithful image keeps the model's 4x multisampling, as the release's render did;
+        the fast one drops it unless ``antialias`` (it multiplies llvmpipe's frame time, README,
+        Benchmarks).
         """
         quality, buffers = self.model.vis.quality, self.model.vis.global_
         stock = (quality.offsamples, buffers.offwidth, buffers.offheight)
@@ -422,20 +312,29 @@ class HandRotateEnv(MujocoHandBlockEnv):
 
     # ------------------------------------------------------------------ observation
     def tactile(self) -> np.ndarray:
-        """The (3, 32, 32) symlog map of the last substep's contacts."""
+        """The (3, 32, 32) symlog map of the last substep's contacts (normal sign: see above)."""
+        values = self._reader.read(self.data).ravel()[self._canvas_src]
+        if self.normal_sign == "release":
+            values[self._is_normal] = -np.abs(values[self._is_normal])
         out = np.zeros(3 * TACTILE_SIZE * TACTILE_SIZE, dtype=np.float32)
-        out[self._canvas_index] = symlog(self._reader.read(self.data).ravel()[self._canvas_src])
+        out[self._canvas_index] = symlog(values)
         return out.reshape(3, TACTILE_SIZE, TACTILE_SIZE)
+
+    def image(self) -> np.ndarray:
+        """The policy's frame of the current state: rendered, and area-resized in release mode."""
+        self._renderer.update_scene(self.data, camera=self._camera, scene_option=self._scene_option)
+        frame = self._renderer.render()
+        if frame.shape[0] == self.render_size:
+            return frame
+        size = (self.render_size, self.render_size)
+        return cv2.resize(frame, size, interpolation=cv2.INTER_AREA)
 
     def _observe(self) -> dict[str, np.ndarray]:
         obs = {}
         if self._use_vision:
             # Positions are those the last substep's contacts were computed at, so the image and
             # the touch map describe the same instant.
-            self._renderer.update_scene(
-                self.data, camera=self._camera, scene_option=self._scene_option
-            )
-            obs["image"] = self._renderer.render()
+            obs["image"] = self.image()
         if self._use_touch:
             obs["tactile"] = self.tactile()
         return obs
