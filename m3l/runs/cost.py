@@ -75,8 +75,12 @@ THROUGHPUT: dict[str, Constant] = {
     # door: robosuite's Panda + OSC controller at 20 Hz; physics + pads cost more than insertion
     "env_door_vision_and_touch": Constant(18.7, "steps/s", _DOOR_SRC + " (32x32 pads)"),
     "env_door_vision": Constant(18.7, "steps/s", _DOOR_SRC + " (32x32 pads, as vision+touch: same physics)"),
-    "env_hand_vision_and_touch": Constant(169.9, "steps/s", _HAND_SRC),
-    "env_hand_vision": Constant(174.1, "steps/s", _HAND_SRC),
+    # hand: the release's 480x480 picture (the default since 2026-12-20) costs 6.1-6.2x the step
+    # of the direct 64x64 path measured idle on 2026-12-12 (169.9 / 174.1 steps/s); the ratio was
+    # measured in one run against that code (benchmarks/hand_throughput.py --baseline-dir, AMD
+    # EPYC, load 10), so these are scaled, not measured idle.
+    "env_hand_vision_and_touch": Constant(27.7, "steps/s", _HAND_SRC + ", x 0.163 (480x480 image)"),
+    "env_hand_vision": Constant(28.0, "steps/s", _HAND_SRC + ", x 0.161 (480x480 image)"),
     # Parallel efficiency of n_envs worker processes on n_envs dedicated cores (memory bandwidth,
     # the main process's pipe traffic); with fewer cores than envs it is further multiplied by
     # cores / n_envs. Assumed; python -m m3l.calibrate measures it.
