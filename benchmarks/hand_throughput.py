@@ -142,7 +142,7 @@ def report(results: dict[str, dict[str, float]]) -> str:
             f"{overhead:+8.1f}% {1e3 * r['reset_s']:9.1f}"
         )
     vt, fast = results[DEFAULT]["median_s"], results[FAST]["median_s"]
-    vision = results["m3l vision"]["median_s"]
+    vision, touch = results["m3l vision"]["median_s"], results["m3l touch"]["median_s"]
     lines += [
         "",
         (f"release (480x480 render + resize): {RELEASE_STEPS_PER_S} steps/s vision+touch, on "
@@ -151,6 +151,9 @@ def report(results: dict[str, dict[str, float]]) -> str:
         f"the release's picture costs {vt / fast:.2f}x the fast image's step time",
         (f"touch sensors alone (vision+touch - vision): {1e3 * (vt - vision):+.2f} ms/step "
          f"= {100 * (vt - vision) / stock:+.1f}% of the stock step"),
+        # What a GPU node keeps (its EGL renders on the GPU): physics, control and touch.
+        (f"per step: physics + control + touch {1e3 * touch:.2f} ms; render + read-back (+ resize) "
+         f"{1e3 * (vt - touch):.2f} ms (release picture), {1e3 * (fast - touch):.2f} ms (fast image)"),
     ]
     if BASELINE in results:
         base = results[BASELINE]["median_s"]
