@@ -101,9 +101,11 @@ def envs_figure(seed: int = 0) -> Figure:
     axes[1].set_title("rotated to the goal", fontsize=9)
     axes[2].imshow(obs["image"], interpolation="nearest")
     axes[2].set_title("policy image, 64x64\n(goal block drawn at right)", fontsize=9)
-    normal = obs["tactile"][2]
-    im = axes[3].imshow(normal, cmap="magma", interpolation="nearest", vmin=0)
-    axes[3].set_title("policy touch, normal channel\n(symlog force, 32x32)", fontsize=9)
+    # The normal channel reads pressure as negative (the release's sign, docs/fidelity.md#hand):
+    # drawn negated, so that pressure is bright.
+    pressure = -obs["tactile"][2]
+    im = axes[3].imshow(pressure, cmap="magma", interpolation="nearest", vmin=0)
+    axes[3].set_title("policy touch, -normal channel\n(symlog pressure, 32x32)", fontsize=9)
     fig.colorbar(im, ax=axes[3], fraction=0.046, pad=0.04)
     for ax in axes:
         ax.set_xticks([])
