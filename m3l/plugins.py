@@ -118,7 +118,8 @@ def _import(name: str, location: str) -> ModuleType:
 def _import_file(path: str) -> ModuleType:
     """A .py file as a module under a name of its own (its stem and its path's hash), so that two
     plugins of the same file name never collide; pickled by value (cloudpickle), so that env
-    workers and jobs, where the name is not importable, can unpickle what it defines."""
+    workers and jobs, where the name is not importable, can unpickle what it defines
+    (docs/pitfalls.md#plugins-in-other-processes)."""
     stem = Path(path).stem
     module_name = f"m3l_plugin_{stem}_{hashlib.sha256(path.encode()).hexdigest()[:8]}"
     spec = importlib.util.spec_from_file_location(module_name, path)
