@@ -18,10 +18,11 @@ machine, or the SLURM allocation with ``--launcher slurm``) and the other one wh
 
 Exit status, the same for the same error here and from ``python -m m3l.evaluate``: 0 done; 2 the
 spec or the command is wrong (no such spec, unknown ``--run``, a device this machine lacks, an
-unreadable calibration file, a plugin that fails to import or to build: m3l.runs.preflight); 3 a run directory belongs to another config; 4 a run cannot be used
-as it stands (another trainer holds it; it has no, unfinished or unreadable checkpoints:
-corrupt, legacy, another config); 5 refused by the cost guard (nothing was created); 130
-interrupted (Ctrl-C): the message says from which step a rerun of the same command resumes.
+unreadable calibration file, a plugin that fails to import or to build: m3l.runs.preflight); 3 a
+run directory belongs to another config; 4 a run cannot be used as it stands (another trainer
+holds it; it has no, unfinished or unreadable checkpoints: corrupt, legacy, another config); 5
+refused by the cost guard (nothing was created); 130 interrupted (Ctrl-C): the message says from
+which step a rerun of the same command resumes.
 """
 
 from __future__ import annotations
