@@ -13,6 +13,7 @@ import textwrap
 from pathlib import Path
 
 import gymnasium as gym
+import numpy as np
 import pytest
 import yaml
 from conftest import TINY_MODEL
@@ -95,6 +96,23 @@ def test_the_conditions_and_success_key_come_from_the_registration(tmp_path):
     assert 100 <= stiffness["train"] < 400 <= stiffness["test"] < 1000
 
 
+def test_the_example_task_feels_stiffness(tmp_path):
+    """The same press gives a stiff (test) block a larger normal force than a soft (train) one, and
+    the tactile map carries it: touch tells how far to press."""
+    from m3l.envs.factory import make_env  # noqa: PLC0415
+
+    cfg = load_spec(project(tmp_path)).runs()[0]
+    felt, forces = {}, {}
+    for condition in ("train", "test"):
+        env = make_env("tactile_press", cfg, 0, condition).unwrapped
+        env.reset(seed=2)
+        for _ in range(14):  # 5.6 cm down: past contact (2.7 cm) into the block
+            obs, *_, info = env.step(np.array([-1.0], np.float32))
+        felt[condition], forces[condition] = float(obs["tactile"][2].sum()), info["force"]
+        env.close()
+    assert 0 < forces["train"] < forces["test"] and 0 < felt["train"] < felt["test"]
+
+
 def test_plugin_identity_enters_the_hash_only_when_a_spec_names_plugins(tmp_path):
     """Without plugins a run config has no such key (every pinned hash stands); an edited plugin
     is another identity, and the runs of the old one are stale."""
@@ -131,6 +149,23 @@ def test_a_slurm_job_imports_the_plugins_of_its_run_and_refuses_an_edited_one(tm
     with pytest.raises(plugins.PluginError, match="'plugin.py' changed since its run was configured"):
         TrainJob()(cfg.to_dict(), str(tmp_path / "run"), None, [dict(record, digest="0" * 16)])
     assert not (tmp_path / "run").exists()
+
+
+def test_an_import_path_plugin_is_hashed_over_its_whole_package(tmp_path, monkeypatch):
+    """``plugins: [my_lab]`` imports an installed (here: on sys.path) package; its identity covers
+    every module of it, so an edit of a module its __init__ merely imports still counts."""
+    monkeypatch.syspath_prepend(str(tmp_path))
+    digests = {}
+    for name, gain in (("my_lab_a", 1.0), ("my_lab_b", 2.0)):  # one package, before and after an edit
+        package = tmp_path / name
+        package.mkdir()
+        (package / "__init__.py").write_text("from . import tasks  # noqa: F401\n")
+        (package / "tasks.py").write_text(f"GAIN = {gain}\n")
+        spec = tmp_path / f"{name}.yaml"
+        spec.write_text(yaml.safe_dump(dict(plugins=[name], experiment="mine", tasks=["insertion"], methods=["m3l"])))
+        digests[name] = load_spec(spec).runs()[0].plugins[name]
+        assert sys.modules[name].tasks.GAIN == gain
+    assert digests["my_lab_a"] != digests["my_lab_b"]
 
 
 def errors(spec: Path, capsys, *args: str) -> tuple[int, str]:
