@@ -21,7 +21,8 @@ acting on what it sees from one replaying a fixed motion, whatever its return.
 The numbers come from the evaluation episodes themselves: hooks on the policy keep the features
 and the mean action of every ``predict`` call, so the episodes (and eval.csv) are exactly those
 played without the hooks, and the extra work is one critic-MLP pass over the kept features, one
-value per truncated episode and a small least-squares fit (README, "Does the policy look?").
+value per truncated episode and a small least-squares fit (README, "Does the policy look?";
+docs/pitfalls.md#open-loop-policies).
 """
 
 from __future__ import annotations
