@@ -166,6 +166,11 @@ def test_look_tables_from_eval_json(tmp_path):
     assert m3l["action_spread_se"] == pytest.approx(np.std([2e-3, 3e-3], ddof=1) / np.sqrt(2))
     assert m3l["open_loop_seeds"] == 2
     assert summary[summary["method"] == "vision_only"]["open_loop_seeds"].tolist() == [0, 0]
+    merged = tl.with_looks(pd.DataFrame([{"task": "insertion", "method": "m3l", "condition": "test",
+                                          "frame_stack": 4, "success_mean": 0.1}]), looks)
+    assert merged["action_spread_mean"].iloc[0] == pytest.approx(2.5e-3)
+    old = tl.with_looks(merged[["task", "method", "condition", "success_mean"]], tl.load_looks({}))
+    assert old["action_spread_mean"].isna().all()  # evaluations without diagnostics: not measured
     with pytest.raises(FileNotFoundError, match="missing"):
         tl.load_looks({tmp_path / "missing" / "eval.json": {}})
 
