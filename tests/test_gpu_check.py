@@ -76,3 +76,31 @@ def test_cpu_check_calibrates_trains_reports_and_cleans_up(tmp_path):
     constants = next(line for line in out.splitlines() if line.startswith("constants"))
     assert constants.split()[-1] == "calibrated" and "assumed" in constants, constants
     assert f"slurm.calibration: {path}" in out
+
+
+def test_a_gpu_calibration_of_the_paper_is_every_constant_its_cluster_estimate_reads(tmp_path):
+    """The GPU path cannot run here, so its join is checked on a file made as m3l.calibrate makes
+    it on a GPU node (its plan: every constant of the paper, fp32 and bf16): the report finds each
+    one, and the cluster estimate of all 75 runs through slurm.calibration uses no built-in."""
+    from m3l.calibrate import plan
+    from m3l.runs.calibration import Calibration, Entry, now_iso
+    from m3l.spec.load import load_spec
+
+    spec = load_spec(REPO / "experiments" / "paper.yaml")
+    runs = spec.runs()
+    machine = {"cpu_model": "Test CPU", "cpu_flags": ["avx2"], "cores": 16, "gpu": "NVIDIA H100 80GB HBM3",
+               "gpu_memory_gb": 85.0, "torch": "2.13.0", "cuda": "12.8", "node_cores": 16}
+    cal = Calibration(machine, path=tmp_path / "h100.json")
+    values = {"python_start": 3.0, "env": 50.0, "scaling": 0.9, "update": 4000.0, "inference": 0.003}
+    for job in plan(runs, "cuda", "both"):
+        v = values[job.kind]
+        cal.add(Entry(job.kind, job.params, v, "unit", v, v, 1, 1.0, now_iso(),
+                      extra={"build_s": 1.0, "steps_per_s": 360.0, "peak_gpu_gb": 12.0}))
+    path = cal.save()
+    rows = gpu_check.measured_rows(Calibration.load(path), runs, "cuda")
+    assert rows and not [r for r in rows if r[1] == "not measured"], rows
+    assert {r[0] for r in rows} >= {"update_cuda [10 network(s), bf16]", "update_cuda [10 network(s), fp32]"}
+    estimate = gpu_check.estimate_rows(runs, spec.slurm, path)
+    assert estimate[-1] == ("constants", "assumed, built-in", "calibrated"), estimate
+    (gpu_hours,) = [r for r in estimate if r[0] == "all 75 run(s): GPU-hours"]
+    assert gpu_hours[1] != gpu_hours[2]
