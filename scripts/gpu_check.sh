@@ -28,20 +28,19 @@
 # trained) change the sizes of the run; by default 2 s and 2 rollouts on the GPU.
 set -euo pipefail
 REPO="$(cd "$(dirname "$0")/.." && pwd)"
-cd "$REPO" && source scripts/_python.sh
-export MUJOCO_GL="${MUJOCO_GL:-egl}"
-
 MODE=gpu
-CAL_DIR=calibration
+CAL_DIR="$REPO/calibration"  # where python -m m3l.run on this node looks for its fingerprint's file
 while [ $# -gt 0 ]; do
   case "$1" in
     --cpu) MODE=cpu ;;
-    --calibration-dir) CAL_DIR="${2:?--calibration-dir needs a folder}"; shift ;;
+    --calibration-dir) CAL_DIR="$(realpath -m "${2:?--calibration-dir needs a folder}")"; shift ;;
     -h|--help) sed -n '2,28p' "$0"; exit 0 ;;
     *) echo "gpu_check: unknown argument $1 (options: --cpu, --calibration-dir DIR)" >&2; exit 2 ;;
   esac
   shift
 done
+cd "$REPO" && source scripts/_python.sh
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
 
 if [ "$MODE" = gpu ]; then
   "$PYTHON" scripts/gpu_check.py require-cuda || exit 3
