@@ -85,8 +85,8 @@ THROUGHPUT: dict[str, Constant] = {
     "update_cpu": Constant(9.1, "samples/s", _UPD_SRC + ": 7.0 s per 64-sample update "
                            "(2 threads, load 2)"),
     "update_gpu": Constant(3000.0, "samples/s", "ASSUMED for one H100-class GPU, bf16, batch 512 "
-                           "(not measured: no GPU here); run python -m m3l.calibrate SPEC --device cuda "
-                           "on a GPU node, or pass --throughput update_gpu=...",
+                           "(not measured: no GPU here); run bash scripts/gpu_check.sh (or python -m m3l.calibrate "
+                           "SPEC --device cuda) on a GPU node, or pass --throughput update_gpu=...",
                            False),
     # Policy forward on one vector step (n_envs observations), unmasked encoder.
     "inference_cpu": Constant(0.08, "s/step", "assumed from update_cpu (forward ~1/3 of fwd+bwd, "
@@ -188,7 +188,8 @@ def slurm_target(slurm: SlurmConfig) -> Target:
     if not slurm.calibration:
         return Target("slurm", slurm, slurm.gpus, notes=(
             ("no slurm.calibration: built-in constants; calibrate one node of this kind "
-             "(python -m m3l.calibrate SPEC --device cuda inside an allocation) and set slurm.calibration"),))
+             "(bash scripts/gpu_check.sh, or python -m m3l.calibrate SPEC --device cuda, inside an allocation) "
+             "and set slurm.calibration"),))
     cal, notes = cal_mod.named(slurm.calibration)
     notes = list(notes)
     if slurm.gpus and not cal.machine.get("gpu"):
