@@ -37,7 +37,8 @@ default-resources:
   mem_mb: 4000
   cpus_per_task: 1
 
-# Per rule (the rules of ./Snakefile: train, evaluate, aggregate, claims, figure).
+# Per rule (the rules of ./Snakefile: train, evaluate, aggregate, claims, figure; bare_figure, the
+# copy to figures/<name>.pdf, is a local rule: it runs here, not as a job).
 # `train` is one run (task x method x seed): the paper's n_envs = 8 env processes + the learner
 # + 1 = 10 CPUs, one GPU for the update, 40 GB host memory (the release's paper-size rollout
 # buffer and batch-512 activations needed 26-29 GB: docs/fidelity.md#rollout-buffer).
