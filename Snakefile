@@ -221,7 +221,7 @@ rule figure:
 # <figures_dir>/<name>.pdf: the configured experiment's figure. The experiment is a param and its
 # figure the input, so Snakemake's params and input rerun triggers (on by default) replace a copy
 # made for another experiment, whatever the files' times; a file Snakemake has no record of (a
-# hand copy, m3l.demo's observations.pdf) is replaced too. A copy, not a link: the PDF stays valid
+# hand copy, one from before this rule) is replaced too. A copy, not a link: the PDF stays valid
 # wherever it is sent.
 rule bare_figure:
     input:
