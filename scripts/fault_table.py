@@ -25,6 +25,7 @@ import errno
 import fcntl
 import io
 import os
+import re
 import shutil
 import signal
 import socket
@@ -584,6 +585,9 @@ def run_all(names: list[str] | None = None, log: Callable[[str], None] = print) 
     return out
 
 
+FILE_NAME = re.compile(r"[\w.-]+\.(?:csv|json|yaml|pt|md|png|pdf)\b")
+
+
 def table(outcomes: list[Outcome]) -> str:
     """docs/reliability.md's text: the faults x stages matrix, the totals, the lines printed."""
     faults = list(dict.fromkeys(o.fault for o in outcomes))
@@ -591,9 +595,12 @@ def table(outcomes: list[Outcome]) -> str:
     cell = {}
     for o in outcomes:
         mark = "survived" if o.survived else "diagnosed" if o.diagnosed else "**FAILED**"
-        cell.setdefault((o.fault, o.stage), []).append(mark + (f", **lost {o.lost}**" if o.lost else ""))
+        named = FILE_NAME.search(o.said)
+        what = "checkpoint" if named and named.group(0).endswith(".pt") else named.group(0) if named else ""
+        cell.setdefault((o.fault, o.stage), []).append(
+            mark + (f" ({what})" if what else "") + (f", **lost {o.lost}**" if o.lost else ""))
     rows = ["| fault | " + " | ".join(stages) + " |", "|---|" + "---|" * len(stages)]
-    rows += [f"| {f} | " + " | ".join(" / ".join(cell.get((f, s), ["-"])) for s in stages) + " |" for f in faults]
+    rows += [f"| {f} | " + " | ".join("<br>".join(cell.get((f, s), ["-"])) for s in stages) + " |" for f in faults]
     n, surv = len(outcomes), sum(o.survived for o in outcomes)
     diag, lost = sum(o.diagnosed for o in outcomes), sum(o.lost for o in outcomes)
     failed = n - surv - diag

@@ -47,5 +47,6 @@ def load_script(name: str):
     path = Path(__file__).parent.parent / "scripts" / f"{name}.py"
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # dataclasses of a script look their module up there
     spec.loader.exec_module(module)
     return module

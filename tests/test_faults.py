@@ -32,13 +32,13 @@ def test_a_fault_is_survived_or_diagnosed_and_nothing_is_lost(inject, finished, 
 
 
 def test_the_table_counts_what_it_shows():
-    rows = [faults.Outcome("ENOSPC", "train", False, True, 0, "error: cannot write x"),
-            faults.Outcome("torn file", "train", True, False, 0, ""),
+    rows = [faults.Outcome("ENOSPC", "train", False, True, 0, "error: cannot write /r/step_64.pt: No space"),
+            faults.Outcome("torn file", "train", True, False, 0, "warning: /r/train_log.csv, line 4: dropped"),
             faults.Outcome("torn file", "aggregate", False, False, 2, "Traceback: ValueError")]
     text = faults.table(rows)
     assert "**Totals: 3 injected, 1 survived, 1 diagnosed, 1 failed, 2 lost.**" in text
-    assert "| torn file | survived | **FAILED**, **lost 2** |" in text
-    assert "| ENOSPC | diagnosed | - |" in text
+    assert "| torn file | survived (train_log.csv) | **FAILED**, **lost 2** |" in text
+    assert "| ENOSPC | diagnosed (checkpoint) | - |" in text
 
 
 def test_one_error_line_naming_the_file_is_a_diagnosis_a_traceback_is_not():

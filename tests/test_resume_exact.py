@@ -73,6 +73,7 @@ CASES = {  # task, vec env, total steps, episode length, env options
     "fake-subprocess": ("fake", "subproc", 448, 25, {}),
     "insertion": ("insertion", "dummy", 384, 40, {"pad_resolution": 8}),
     "hand": ("hand", "dummy", 384, 40, {}),
+    "door": ("door", "dummy", 384, 40, {"pad_resolution": 8}),
 }
 
 
