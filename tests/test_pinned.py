@@ -600,7 +600,9 @@ def test_real_checkpoint_names_and_payload_keys(real_run):
     paths = list_checkpoints(run_dir)
     assert [p.relative_to(run_dir).as_posix() for p in paths] == [
         "checkpoints/step_32.pt", "checkpoints/step_64.pt"]
-    keys = ["complete", "config", "config_hash", "episode_num", "format", "iteration", "n_updates",
+    # "envs" (each env's half-finished episode and the rollout's edge, m3l.runs.resume) was added
+    # for exact resume; it is optional on load, so older checkpoints without it still resume.
+    keys = ["complete", "config", "config_hash", "envs", "episode_num", "format", "iteration", "n_updates",
             "num_timesteps", "optimizers", "policy", "rng", "saved_at", "spaces", "vecnormalize"]
     raw = torch.load(paths[-1], weights_only=True)
     assert sorted(raw) == keys
