@@ -25,6 +25,7 @@ import errno
 import fcntl
 import io
 import os
+import re
 import shutil
 import signal
 import socket
@@ -584,6 +585,9 @@ def run_all(names: list[str] | None = None, log: Callable[[str], None] = print) 
     return out
 
 
+FILE_NAME = re.compile(r"[\w.-]+\.(?:csv|json|yaml|pt|md|png|pdf)\b")
+
+
 def table(outcomes: list[Outcome]) -> str:
     """docs/reliability.md's text: the faults x stages matrix, the totals, the lines printed."""
     faults = list(dict.fromkeys(o.fault for o in outcomes))
@@ -591,9 +595,12 @@ def table(outcomes: list[Outcome]) -> str:
     cell = {}
     for o in outcomes:
         mark = "survived" if o.survived else "diagnosed" if o.diagnosed else "**FAILED**"
-        cell.setdefault((o.fault, o.stage), []).append(mark + (f", **lost {o.lost}**" if o.lost else ""))
+        named = FILE_NAME.search(o.said)
+        what = "checkpoint" if named and named.group(0).endswith(".pt") else named.group(0) if named else ""
+        cell.setdefault((o.fault, o.stage), []).append(
+            mark + (f" ({what})" if what else "") + (f", **lost {o.lost}**" if o.lost else ""))
     rows = ["| fault | " + " | ".join(stages) + " |", "|---|" + "---|" * len(stages)]
-    rows += [f"| {f} | " + " | ".join(" / ".join(cell.get((f, s), ["-"])) for s in stages) + " |" for f in faults]
+    rows += [f"| {f} | " + " | ".join("<br>".join(cell.get((f, s), ["-"])) for s in stages) + " |" for f in faults]
     n, surv = len(outcomes), sum(o.survived for o in outcomes)
     diag, lost = sum(o.diagnosed for o in outcomes), sum(o.lost for o in outcomes)
     failed = n - surv - diag
@@ -621,11 +628,11 @@ EXACT_RESUME = (
     "reset seed; a worker process's global RNGs) and its actions so far, plus the learner's last "
     "observation, episode starts, VecNormalize's running returns and sb3's recent episodes. A resume "
     "replays each episode (`m3l/runs/resume.py`), so physics, frame stacks, time-limit counters, the "
-    "Monitor's partial episode and the task's own state (active peg, door placement, robosuite's "
-    "controllers) are where the checkpoint left them. `tests/test_resume_exact.py` kills runs at three "
+    "Monitor's partial episode and the task's own state (the active peg, the goal, the door's "
+    "placement and robosuite's controllers) are where the checkpoint left them. `tests/test_resume_exact.py` kills runs at three "
     "random points and checks, with `torch_threads: 1`, that train_log.csv, the final weights and "
     "VecNormalize's statistics equal the uninterrupted run's bit for bit (fake task with env "
-    "processes, insertion and hand in-process). What still differs: the four timing columns of "
+    "processes; insertion, hand and door in-process). What still differs: the four timing columns of "
     "train_log.csv (`fps`, `rollout_fps`, `update_seconds`, `wall_time`) and the episodes' wall "
     "times; TensorBoard gets the redone iterations again (it keeps the first values). Exactness needs "
     "the same machine and builds (MuJoCo, torch, thread count): a resume elsewhere is the same "
