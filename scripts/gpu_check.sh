@@ -83,4 +83,5 @@ echo "== 4/4 what was measured, and what the paper costs on this node"
 "$PYTHON" scripts/gpu_check.py report --calibration "$CAL_FILE" --spec "$SPEC" --run "$RUN" \
   --run-dir "$WORK/results" --wall "$(awk "BEGIN { print $t1 - $t0 }")" --train "${TRAIN[@]}" -- "${SET[@]}"
 rm -rf "$WORK/results"
-echo "gpu_check: done in $(( $(date +%s) - start )) s (the budget on one GPU: 480 s); calibration file: $CAL_FILE"
+LIMIT=$([ "$MODE" = gpu ] && echo "480 s on one GPU" || echo "180 s for --cpu")
+echo "gpu_check: done in $(( $(date +%s) - start )) s (its budget: $LIMIT); calibration file: $CAL_FILE"
