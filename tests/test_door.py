@@ -3,6 +3,7 @@
 Pads are 8 x 8 here (the sensors still give 32 x 32 maps) so the file runs in about a minute.
 """
 
+import inspect
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -23,6 +24,7 @@ from m3l.envs.door import (
     TRAIN_DOOR_XY,
     DoorEnv,
 )
+from m3l.envs.door_pads import RELEASE_PAD_RESOLUTION, TOUCH_FOV
 from m3l.envs.door_oracle import DoorOracle
 
 RES = 8
@@ -122,13 +124,60 @@ def test_handle_collision_mesh_is_the_handle_box(env):
     assert m.body_mass[m.body("Door_latch").id] == pytest.approx(0.1)  # explicit latch inertia kept
 
 
-def test_starts_holding_the_handle_with_touch_on_both_fingers(env):
+def test_starts_open_around_the_handle_then_grasps_it(env):
+    """The release's start: no contact and the handle at 0 rad, then 4 steps of closing grasp it."""
     obs, info = env.reset(seed=0)
-    assert info["handle_distance"] < 0.5 * HOLD_DISTANCE
-    assert abs(info["hinge_angle"]) < 0.05
-    normal_right, normal_left = obs["tactile"][2], obs["tactile"][5]
-    assert normal_right.sum() > 0 and normal_left.sum() > 0
-    assert np.isfinite(obs["tactile"]).all()
+    assert info["handle_angle"] == 0.0 and abs(info["hinge_angle"]) < 1e-9
+    assert info["handle_distance"] < HOLD_DISTANCE  # the hand is around the handle
+    np.testing.assert_array_equal(obs["tactile"], 0.0)
+    pads = [env.model.body(env.sim_env.robots[0].gripper["right"].pad_body(s)).id for s in ("right", "left")]
+    assert not any(set(env.model.geom_bodyid[[c.geom1, c.geom2]]) & set(pads) for c in env.data.contact)
+    commands = []
+    for _ in range(4):
+        obs, _, terminated, _, info = env.step(np.zeros(6, np.float32))
+        commands.append(env.sim_env.grip_command)
+        assert not terminated
+    np.testing.assert_allclose(commands, [0.25, 0.5, 0.75, 1.0])  # 0.01 per substep, 25 substeps
+    # The arm pose is ~10 deg off the handle's faces: the right pad grips first and firmly, the left
+    # one meets the handle later and lightly, as in the release (docs/fidelity.md#door).
+    assert obs["tactile"][2].sum() > 0
+    assert np.isfinite(obs["tactile"]).all() and info["handle_distance"] < HOLD_DISTANCE
+
+
+def test_pads_are_the_releases(env):
+    """31 x 31 boxes per pad by default, 8 mm thick, the release's contact parameters."""
+    grid = [i for i in range(env.model.ngeom) if "_right_taxel_" in env.model.geom(i).name]
+    np.testing.assert_allclose(env.model.geom_size[grid[0]], [0.011 / RES, 0.004, 0.01875 / RES])
+    np.testing.assert_allclose(env.model.geom_friction[grid[0]], [0.7, 0.005, 0.0001])
+    np.testing.assert_allclose(env.model.geom_solimp[grid[0], :3], [0.95, 0.99, 0.001])
+    np.testing.assert_allclose(env.model.geom_solref[grid[0]], [0.004, 1.0])
+    assert inspect.signature(DoorEnv).parameters["pad_resolution"].default == RELEASE_PAD_RESOLUTION
+
+
+def test_touch_sensor_sees_its_pad(env):
+    """Seen from the touch site, the pad's face lies inside the release's 14 x 23 deg field of view.
+
+    Only the box row at the palm end of the pad (within a box height of it) lies beyond 23 deg, as
+    in the release's layout; across the finger the face sits 0.7 deg inside the border, where the
+    old pad's contacts fell on it and two thirds of the force went unsensed.
+    """
+    m, d = env.model, env.data
+    env.reset(seed=0)
+    gripper = env.sim_env.robots[0].gripper["right"]
+    for side in ("right", "left"):
+        site = m.site(f"{gripper.naming_prefix}{side}_touch").id
+        grid = [i for i in range(m.ngeom) if f"_{side}_taxel_" in m.geom(i).name]
+        corners = np.array(np.meshgrid([-1, 1], [-1], [-1, 1])).reshape(3, -1).T  # face: box -y
+        points = np.concatenate(
+            [d.geom_xpos[g] + (corners * m.geom_size[g]) @ d.geom_xmat[g].reshape(3, 3).T for g in grid]
+        )
+        local = (points - d.site_xpos[site]) @ d.site_xmat[site].reshape(3, 3)
+        assert (local[:, 2] < 0).all()  # the face is in front of the site (it looks along -z)
+        across = np.degrees(np.arctan2(np.abs(local[:, 0]), -local[:, 2]))
+        along = np.degrees(np.arctan2(local[:, 1], -local[:, 2]))
+        assert 13.0 < across.max() < TOUCH_FOV[0]
+        assert (np.abs(along) > TOUCH_FOV[1]).mean() < 1.5 / RES
+        assert -TOUCH_FOV[1] < along.min() or along.max() < TOUCH_FOV[1]  # one end only
 
 
 def test_image_is_upright(env):

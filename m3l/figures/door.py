@@ -2,7 +2,7 @@
 
     MUJOCO_GL=egl python -m m3l.figures.door [--out figures]
 
-writes ``envs_door.pdf``: the episode start (handle held) and the door opened by the scripted
+writes ``envs_door.pdf``: the episode start (the hand open around the handle) and the door opened by the scripted
 oracle (turn the handle, then pull), each rendered at 900x900 with 4x multisampling from a camera
 that frames gripper, handle and door, then what the policy gets at the start: the 64x64 image and
 the normal channel of both tactile maps (right finger first, as in the observation).
@@ -93,7 +93,8 @@ def envs_figure(seed: int = 0) -> Figure:
     axes = fig.subplots(1, 5, gridspec_kw={"width_ratios": [3, 3, 1.2, 1.2, 1.2]})
     axes[0].imshow(initial)
     axes[0].set_title(
-        f"initial: handle held (hinge {np.degrees(start['hinge_angle']):.0f} deg)", fontsize=9
+        f"initial: hand open around the handle (hinge {np.degrees(start['hinge_angle']):.0f} deg)",
+        fontsize=9,
     )
     state = "opened" if end["is_success"] else "NOT opened"
     axes[1].imshow(opened)
