@@ -330,3 +330,33 @@ def test_bad_action_shape(touch_env):
     touch_env.reset(seed=0)
     with pytest.raises(ValueError, match=r"shape \(6,\)"):
         touch_env.step(np.zeros(7, np.float32))
+
+
+def test_sensors_in_the_last_substep_only_change_nothing(touch_env, monkeypatch):
+    """Touch is computed in the last of the 25 substeps only: same trajectory, same observations."""
+    sim = touch_env.sim_env
+    flags = []
+    original = type(sim)._sensors_only_in_last_substep
+
+    def recording(self):
+        original(self)
+        flags.append(bool(self.sim.model._model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_SENSOR))
+
+    monkeypatch.setattr(type(sim), "_sensors_only_in_last_substep", recording)
+    actions = np.random.default_rng(3).uniform(-0.3, 0.3, (8, 6)).astype(np.float32)
+    traces = []
+    for every in (True, False):
+        sim.touch_every_substep = every
+        flags.clear()
+        obs, _ = touch_env.reset(seed=3)
+        trace = [obs["tactile"]]
+        for a in actions:
+            obs, reward, *_ = touch_env.step(a)
+            trace += [obs["tactile"], touch_env.data.qpos.copy(), reward]
+        traces.append(trace)
+    sim.touch_every_substep = False
+    assert flags == ([True] * 24 + [False]) * len(actions)  # off in 24 substeps of each step
+    assert not touch_env.model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_SENSOR  # on between steps
+    assert traces[0][-3].any()  # the hand holds the handle: the maps are not trivially equal
+    for a, b in zip(*traces):
+        np.testing.assert_array_equal(a, b)

@@ -12,7 +12,9 @@ pads and sensors in :mod:`m3l.envs.door_pads`. What differs from stock robosuite
   (``_rebuild_handle_collision``; docs/pitfalls.md#box-box-contacts);
 * textures read as linear colour, as MuJoCo 3.1 (the release's) did
   (docs/fidelity.md#door-rendering);
-* explicit collision flags: native CCD and multi-CCD off (docs/pitfalls.md#mujoco-version-drift).
+* explicit collision flags: native CCD and multi-CCD off (docs/pitfalls.md#mujoco-version-drift);
+* sensors evaluated in the last physics substep of a control step only, the one whose reading
+  the observation takes (``_pre_action``): the same observations, 24 fewer sensor passes per step.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ TRAIN_DOOR_XY = (0.07, 0.00)
 RELEASE_YAW_RANGE = (-math.pi / 2 - 0.25, -math.pi / 2)
 DOOR_YAW = sum(RELEASE_YAW_RANGE) / 2
 GRIP_SPEED = 0.01  # of the [-1, 1] gripper command per physics substep (the release's)
+SENSORS_OFF = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
 # What the rebuilt handle geom keeps from robosuite's box (everything but its shape's encoding).
 HANDLE_GEOM_ATTRIBUTES = (
     "pos", "quat", "friction", "condim", "contype", "conaffinity", "priority", "solref", "solimp",
@@ -57,6 +60,8 @@ class TactileDoor(Door):
         self.tactile_sensors: tuple[str, ...] = ()
         self.door_pose = (*TRAIN_DOOR_XY, DOOR_YAW)
         self.grip_command = 0.0
+        self.touch_every_substep = False  # True: MuJoCo's default, for tests of the skip
+        self._substep = 0
         gripper = "Robotiq85TactileGripper" if pad_resolution else "Robotiq85Gripper"
         super().__init__(
             robots="Panda",
@@ -144,12 +149,31 @@ class TactileDoor(Door):
         One robot takes the whole action. robosuite's version slices it by ``robot.action_dim``,
         which rebuilds the controller's action limits twice per substep (README, Benchmarks).
         """
+        self._substep = 0 if policy_step else self._substep + 1
+        self._sensors_only_in_last_substep()
         robot = self.robots[0]
         robot.control(action, policy_step=policy_step)
         self.grip_command = float(np.clip(self.grip_command + GRIP_SPEED * np.sign(action[-1]), -1, 1))
         actuators = robot._ref_actuators_indexes_dict[robot.get_gripper_name("right")]
         low, high = self.sim.model.actuator_ctrlrange[actuators].T
         self.sim.data.ctrl[actuators] = (high + low) / 2 + (high - low) / 2 * self.grip_command
+
+    def _sensors_only_in_last_substep(self) -> None:
+        """Switch sensors off for every substep but the last of a control step.
+
+        With robosuite's lite physics a substep is ``mj_step1``, this call, then ``mj_step2``, and
+        the touch grids are acceleration-stage sensors computed in ``mj_step2``. Only the last
+        substep's reading survives to the observation, so the others are skipped; the flag is back
+        on when the step returns, so a reset's ``mj_forward`` and any reader see live sensors.
+        Sensors feed nothing back into the dynamics, and robosuite's controllers read the state,
+        not sensors: the trajectory and the observations are unchanged (``tests/test_door.py``).
+        """
+        last = self._substep == round(self.control_timestep / self.model_timestep) - 1
+        opt = self.sim.model._model.opt
+        if last or self.touch_every_substep:
+            opt.disableflags &= ~SENSORS_OFF
+        else:
+            opt.disableflags |= SENSORS_OFF
 
     def _reset_internal(self) -> None:
         x, y, yaw = self.door_pose
