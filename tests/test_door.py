@@ -360,3 +360,24 @@ def test_sensors_in_the_last_substep_only_change_nothing(touch_env, monkeypatch)
     assert traces[0][-3].any()  # the hand holds the handle: the maps are not trivially equal
     for a, b in zip(*traces):
         np.testing.assert_array_equal(a, b)
+
+
+def test_arm_control_shortcut_gives_robosuites_torques(touch_env):
+    """The OSC called directly: the same actuator commands as robosuite's ``Robot.control``."""
+    sim = touch_env.sim_env
+    actions = np.random.default_rng(4).uniform(-0.5, 0.5, (6, 6)).astype(np.float32)
+    traces = []
+    try:
+        for robosuite_control in (True, False):
+            sim.robosuite_control = robosuite_control
+            touch_env.reset(seed=5)
+            trace = []
+            for a in actions:
+                obs, *_ = touch_env.step(a)
+                trace += [touch_env.data.ctrl.copy(), touch_env.data.qpos.copy(), obs["tactile"]]
+            traces.append(trace)
+    finally:
+        sim.robosuite_control = False
+    assert np.abs(traces[0][0][:7]).max() > 0  # the arm's torques are live
+    for a, b in zip(*traces):
+        np.testing.assert_array_equal(a, b)

@@ -61,6 +61,7 @@ class TactileDoor(Door):
         self.door_pose = (*TRAIN_DOOR_XY, DOOR_YAW)
         self.grip_command = 0.0
         self.touch_every_substep = False  # True: MuJoCo's default, for tests of the skip
+        self.robosuite_control = False  # True: robosuite's Robot.control, for tests of the shortcut
         self._substep = 0
         gripper = "Robotiq85TactileGripper" if pad_resolution else "Robotiq85Gripper"
         super().__init__(
@@ -144,15 +145,27 @@ class TactileDoor(Door):
 
     # -- control -------------------------------------------------------------------------------
     def _pre_action(self, action: np.ndarray, policy_step: bool = False) -> None:
-        """Arm through robosuite's controller; the gripper ramped per substep, as in the release.
+        """The arm through robosuite's OSC; the gripper ramped per substep, as in the release.
 
-        One robot takes the whole action. robosuite's version slices it by ``robot.action_dim``,
-        which rebuilds the controller's action limits twice per substep (README, Benchmarks).
+        robosuite's ``Robot.control`` around the same OSC call also checks the action's length
+        (which rebuilds the controller's action limits), runs the gripper's controller, whose
+        command the ramp overwrites, and records proprioceptive histories for observables this env
+        does not compute: about a fifth of the control's Python time per substep. The arm's
+        torques are the same (``tests/test_door.py`` compares the two paths bit for bit).
         """
         self._substep = 0 if policy_step else self._substep + 1
         self._sensors_only_in_last_substep()
         robot = self.robots[0]
-        robot.control(action, policy_step=policy_step)
+        if self.robosuite_control:
+            robot.control(action, policy_step=policy_step)
+        else:
+            robot.composite_controller.update_state()
+            if policy_step:
+                robot.composite_controller.set_goal(action)
+            arm = robot._ref_actuators_indexes_dict["right"]
+            low, high = self.sim.model.actuator_ctrlrange[arm].T
+            torques = robot.part_controllers["right"].run_controller()
+            self.sim.data.ctrl[arm] = np.clip(torques, low, high)
         self.grip_command = float(np.clip(self.grip_command + GRIP_SPEED * np.sign(action[-1]), -1, 1))
         actuators = robot._ref_actuators_indexes_dict[robot.get_gripper_name("right")]
         low, high = self.sim.model.actuator_ctrlrange[actuators].T
