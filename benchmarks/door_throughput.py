@@ -5,9 +5,10 @@
 The stock env is robosuite 1.5.2's ``Door`` (Panda, Robotiq 85, OSC_POSE, 64x64 ``agentview``
 camera observation through robosuite's own offscreen renderer: 4x multisampling, floor
 reflections, all proprio observables), started from the same arm pose and door pose as ours with
-the gripper closing, so both hold the handle. Ours renders one 64x64 frame without multisampling
-or reflections and computes no robosuite observables. "m3l vision, no pads" is ours with the stock
-fingers: the like-for-like reference for what the pads and touch sensors cost.
+the gripper closing, so both hold the handle. Ours renders one 64x64 frame with the release's 4x
+multisampling and without reflections, and computes no robosuite observables; "antialias=False" is
+its fast path without multisampling. "m3l vision, no pads" is ours with the stock fingers: the
+like-for-like reference for what the pads and touch sensors cost.
 
 The machine is shared, so the variants are interleaved step by step (every variant takes step t
 before any takes step t + 1) and the median step time is reported (steps/s from the mean step
@@ -103,8 +104,9 @@ class _Ours:
 VARIANTS: dict[str, Callable[[], object]] = {
     STOCK: lambda: _Stock(camera=True),
     "stock robosuite Door, no camera": lambda: _Stock(camera=False),
-    "m3l vision+touch, 32x32 pads": lambda: _Ours(state_type="vision_and_touch"),
-    "m3l touch, 32x32 pads": lambda: _Ours(state_type="touch"),
+    "m3l vision+touch, 31x31 pads": lambda: _Ours(state_type="vision_and_touch"),
+    "m3l vision+touch, antialias=False": lambda: _Ours(state_type="vision_and_touch", antialias=False),
+    "m3l touch, 31x31 pads": lambda: _Ours(state_type="touch"),
     "m3l vision+touch, 8x8 pads": lambda: _Ours(state_type="vision_and_touch", pad_resolution=8),
     "m3l vision, no pads": lambda: _Ours(state_type="vision", tactile_pads=False),
 }
@@ -117,7 +119,7 @@ def measure_steps(steps: int = 60, rounds: int = 2, seed: int = 0) -> dict[str, 
     times: dict[str, list[float]] = {name: [] for name in VARIANTS}
     cpu: dict[str, list[float]] = {name: [] for name in VARIANTS}
     try:
-        for env in envs.values():  # warm-up: GL contexts, grasp caches
+        for env in envs.values():  # warm-up: GL contexts
             env.reset(seed)
             for a in actions[:3]:
                 env.step(a)
@@ -146,22 +148,18 @@ def measure_steps(steps: int = 60, rounds: int = 2, seed: int = 0) -> dict[str, 
 
 
 def measure_resets(resets: int = 5) -> dict[str, float]:
-    """Seconds per reset: ours cold (grasp simulated), warm (grasp replayed), test; stock."""
+    """Seconds per reset: ours in both conditions (no grasp at reset, as the release); stock."""
     out: dict[str, float] = {}
     ours = DoorEnv(state_type="vision_and_touch")
     test = DoorEnv(state_type="vision_and_touch", condition="test")
     stock = _Stock(camera=True)
     try:
         ours.reset(seed=0), test.reset(seed=0), stock.reset(0)  # GL contexts
-        cold, warm, fresh, plain = [], [], [], []
+        train, fresh, plain = [], [], []
         for k in range(resets):
-            ours._grasp_cache = None
             start = time.perf_counter()
             ours.reset(seed=k)
-            cold.append(time.perf_counter() - start)
-            start = time.perf_counter()
-            ours.reset(seed=k)
-            warm.append(time.perf_counter() - start)
+            train.append(time.perf_counter() - start)
             start = time.perf_counter()
             test.reset(seed=k)
             fresh.append(time.perf_counter() - start)
@@ -169,10 +167,9 @@ def measure_resets(resets: int = 5) -> dict[str, float]:
             stock.reset(k)
             plain.append(time.perf_counter() - start)
         out = {
-            "m3l train, first reset (grasp simulated)": float(np.median(cold)),
-            "m3l train, later resets (grasp replayed)": float(np.median(warm)),
-            "m3l test condition (grasp simulated)": float(np.median(fresh)),
-            STOCK + " (gripper still open)": float(np.median(plain)),
+            "m3l train condition": float(np.median(train)),
+            "m3l test condition": float(np.median(fresh)),
+            STOCK: float(np.median(plain)),
         }
     finally:
         for env in (ours, test, stock):
@@ -189,8 +186,8 @@ def report(steps: dict[str, dict[str, float]], resets: dict[str, float]) -> str:
             f"{name:36s} {rate:7.1f} [{mean_rate:6.1f}] {1e3 * r['median_s']:8.1f} "
             f"{100.0 * (r['median_s'] / stock - 1.0):+8.1f}% {1e3 * r['cpu_s']:7.1f}"
         )
-    vt = steps["m3l vision+touch, 32x32 pads"]["median_s"]
-    touch = steps["m3l touch, 32x32 pads"]["median_s"]
+    vt = steps["m3l vision+touch, 31x31 pads"]["median_s"]
+    touch = steps["m3l touch, 31x31 pads"]["median_s"]
     bare = steps["m3l vision, no pads"]["median_s"]
     stock_physics = steps["stock robosuite Door, no camera"]["median_s"]
     target = 1.5 * RELEASE_STEPS_PER_S
