@@ -25,6 +25,7 @@ from m3l.envs.door import (
     DoorEnv,
 )
 from m3l.envs.door_pads import RELEASE_PAD_RESOLUTION, TOUCH_FOV
+from m3l.envs.door_control import ArmOSC
 from m3l.envs.door_oracle import DoorOracle
 
 RES = 8
@@ -363,7 +364,7 @@ def test_sensors_in_the_last_substep_only_change_nothing(touch_env, monkeypatch)
 
 
 def test_arm_control_shortcut_gives_robosuites_torques(touch_env):
-    """The OSC called directly: the same actuator commands as robosuite's ``Robot.control``."""
+    """ArmOSC in the loop gives robosuite's ``Robot.control`` commands to 1e-9."""
     sim = touch_env.sim_env
     actions = np.random.default_rng(4).uniform(-0.5, 0.5, (6, 6)).astype(np.float32)
     traces = []
@@ -379,5 +380,40 @@ def test_arm_control_shortcut_gives_robosuites_torques(touch_env):
     finally:
         sim.robosuite_control = False
     assert np.abs(traces[0][0][:7]).max() > 0  # the arm's torques are live
-    for a, b in zip(*traces):
-        np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(traces[0][0], traces[1][0], rtol=0, atol=1e-9)  # first step's commands
+    # Later steps start from states ~1e-13 apart, which the handle's contacts amplify (joint
+    # angles 6e-4 apart after 6 steps of U(+-0.5) actions): the same physics, not the same bits.
+    # Each path alone is deterministic (test_deterministic_under_a_seed).
+
+
+def test_arm_osc_torques_equal_robosuites_on_recorded_states(touch_env):
+    """ArmOSC against robosuite's own OSC ``run_controller`` on states of a random rollout."""
+    sim, m, d = touch_env.sim_env, touch_env.model, touch_env.data
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    states, state = [], np.empty(mujoco.mj_stateSize(m, spec))
+    touch_env.reset(seed=6)
+    controller = sim.robots[0].part_controllers["right"]
+    for a in np.random.default_rng(6).uniform(-1, 1, (10, 6)).astype(np.float32):
+        touch_env.step(a)
+        mujoco.mj_getState(m, d, state, spec)
+        states.append((state.copy(), controller.goal_pos.copy(), controller.goal_ori.copy()))
+    ours = ArmOSC(controller, m, d)
+    for state, goal_pos, goal_ori in states:
+        mujoco.mj_setState(m, d, state, spec)
+        mujoco.mj_forward(m, d)
+        controller.goal_pos, controller.goal_ori = goal_pos, goal_ori
+        fast = ours.torques().copy()
+        controller.new_update = True
+        reference = controller.run_controller()
+        assert np.abs(reference).max() > 1.0  # the arm is working against gravity and the goal
+        np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-9)
+
+
+def test_arm_osc_refuses_other_controllers(touch_env):
+    controller = touch_env.sim_env.robots[0].part_controllers["right"]
+    controller.uncoupling = False
+    try:
+        with pytest.raises(ValueError, match="uncoupled"):
+            ArmOSC(controller, touch_env.model, touch_env.data)
+    finally:
+        controller.uncoupling = True

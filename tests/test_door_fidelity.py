@@ -108,8 +108,8 @@ def test_pad_forces_within_a_factor_of_the_releases(reference_run, side):
     """Contact force on the boxes and the sensed normal: within 1.5x (right) / 2x (left).
 
     The left pad meets the handle late and lightly, so its means hang on fewer steps and vary
-    more with the action sequence: hence the wider factor. Ours measured 32.5 / 11.8 N contact and
-    30.2 / 8.0 N sensed (docs/fidelity.md#door-as-the-release-measures).
+    more with the action sequence: hence the wider factor. Ours measured 31.0 / 11.2 N contact and
+    30.2 / 8.5 N sensed (docs/fidelity.md#door-as-the-release-measures).
     """
     k, factor = SIDES.index(side), (1.5, 2.0)[SIDES.index(side)]
     means = reference_run["means"][side]
@@ -118,7 +118,7 @@ def test_pad_forces_within_a_factor_of_the_releases(reference_run, side):
 
 
 def test_right_sensor_reports_most_of_its_pads_contact_force(reference_run):
-    """Release: 86%; tolerance +-15 points. The old pad's sensor reported 29% (fov border)."""
+    """Release: 86%; tolerance +-15 points (ours: 98%). The old pad's sensor reported 29%."""
     means = reference_run["means"]["right"]
     ratio = means["normal"] / means["contact"]
     assert abs(ratio - RELEASE_SENSED_RIGHT) <= 0.15, ratio
@@ -126,7 +126,7 @@ def test_right_sensor_reports_most_of_its_pads_contact_force(reference_run):
 
 @pytest.mark.parametrize("side", SIDES)
 def test_taxel_statistics_within_a_factor_of_the_releases(reference_run, side):
-    """Active fraction, largest taxel: within 2x; summed shear within 2.5x (ours: 23.6 / 11.9 N)."""
+    """Active fraction, largest taxel: within 2x; summed shear within 2.5x (ours: 22.3 / 10.8 N)."""
     k = SIDES.index(side)
     means = reference_run["means"][side]
     for key, factor in (("active", 2.0), ("max_normal", 2.0), ("shear", 2.5)):

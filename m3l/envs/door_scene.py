@@ -14,7 +14,8 @@ pads and sensors in :mod:`m3l.envs.door_pads`. What differs from stock robosuite
   (docs/fidelity.md#door-rendering);
 * explicit collision flags: native CCD and multi-CCD off (docs/pitfalls.md#mujoco-version-drift);
 * sensors evaluated in the last physics substep of a control step only, the one whose reading
-  the observation takes (``_pre_action``): the same observations, 24 fewer sensor passes per step.
+  the observation takes (``_pre_action``): the same observations, 24 fewer sensor passes per step;
+* the arm's OSC torques computed in one pass (:mod:`m3l.envs.door_control`), robosuite's to 1e-9.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from robosuite.controllers import load_composite_controller_config
 from robosuite.environments.manipulation.door import Door
 from robosuite.utils.binding_utils import MjSim
 
+from m3l.envs.door_control import ArmOSC
 from m3l.envs.door_pads import Robotiq85TactileGripper
 
 # The release's fixed arm configuration: the open gripper straddles the handle
@@ -62,6 +64,7 @@ class TactileDoor(Door):
         self.grip_command = 0.0
         self.touch_every_substep = False  # True: MuJoCo's default, for tests of the skip
         self.robosuite_control = False  # True: robosuite's Robot.control, for tests of the shortcut
+        self._arm_osc: ArmOSC | None = None
         self._substep = 0
         gripper = "Robotiq85TactileGripper" if pad_resolution else "Robotiq85Gripper"
         super().__init__(
@@ -145,13 +148,14 @@ class TactileDoor(Door):
 
     # -- control -------------------------------------------------------------------------------
     def _pre_action(self, action: np.ndarray, policy_step: bool = False) -> None:
-        """The arm through robosuite's OSC; the gripper ramped per substep, as in the release.
+        """The arm's OSC torques; the gripper ramped per substep, as in the release.
 
-        robosuite's ``Robot.control`` around the same OSC call also checks the action's length
-        (which rebuilds the controller's action limits), runs the gripper's controller, whose
-        command the ramp overwrites, and records proprioceptive histories for observables this env
-        does not compute: about a fifth of the control's Python time per substep. The arm's
-        torques are the same (``tests/test_door.py`` compares the two paths bit for bit).
+        robosuite's ``Robot.control`` sets the OSC's goal on the policy step and runs it on every
+        substep; around that it checks the action's length (which rebuilds the controller's action
+        limits), runs the gripper's controller, whose command the ramp overwrites, and records
+        proprioceptive histories for observables this env does not compute. Here robosuite sets
+        the goal and :class:`ArmOSC` computes the torques of its ``run_controller`` in one pass
+        (``tests/test_door.py`` compares them with robosuite's on recorded states).
         """
         self._substep = 0 if policy_step else self._substep + 1
         self._sensors_only_in_last_substep()
@@ -159,13 +163,14 @@ class TactileDoor(Door):
         if self.robosuite_control:
             robot.control(action, policy_step=policy_step)
         else:
-            robot.composite_controller.update_state()
             if policy_step:
+                robot.composite_controller.update_state()
                 robot.composite_controller.set_goal(action)
+            if self._arm_osc is None:
+                self._arm_osc = ArmOSC(robot.part_controllers["right"], self.sim.model._model, self.sim.data._data)
             arm = robot._ref_actuators_indexes_dict["right"]
             low, high = self.sim.model.actuator_ctrlrange[arm].T
-            torques = robot.part_controllers["right"].run_controller()
-            self.sim.data.ctrl[arm] = np.clip(torques, low, high)
+            self.sim.data.ctrl[arm] = np.clip(self._arm_osc.torques(), low, high)
         self.grip_command = float(np.clip(self.grip_command + GRIP_SPEED * np.sign(action[-1]), -1, 1))
         actuators = robot._ref_actuators_indexes_dict[robot.get_gripper_name("right")]
         low, high = self.sim.model.actuator_ctrlrange[actuators].T
@@ -194,6 +199,7 @@ class TactileDoor(Door):
         sampler.x_range, sampler.y_range, sampler.rotation = (x, x), (y, y), yaw
         super()._reset_internal()
         self.grip_command = 0.0  # the middle of the range (ctrl 0.4), as the release's reset
+        self._arm_osc = None  # robosuite's reset may rebuild the controllers
 
     # -- task quantities -----------------------------------------------------------------------
     @property
