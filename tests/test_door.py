@@ -24,9 +24,9 @@ from m3l.envs.door import (
     TRAIN_DOOR_XY,
     DoorEnv,
 )
-from m3l.envs.door_pads import RELEASE_PAD_RESOLUTION, TOUCH_FOV
 from m3l.envs.door_control import ArmOSC
 from m3l.envs.door_oracle import DoorOracle
+from m3l.envs.door_pads import RELEASE_PAD_RESOLUTION, TOUCH_FOV
 
 RES = 8
 
@@ -131,8 +131,13 @@ def test_starts_open_around_the_handle_then_grasps_it(env):
     assert info["handle_angle"] == 0.0 and abs(info["hinge_angle"]) < 1e-9
     assert info["handle_distance"] < HOLD_DISTANCE  # the hand is around the handle
     np.testing.assert_array_equal(obs["tactile"], 0.0)
-    pads = [env.model.body(env.sim_env.robots[0].gripper["right"].pad_body(s)).id for s in ("right", "left")]
-    assert not any(set(env.model.geom_bodyid[[c.geom1, c.geom2]]) & set(pads) for c in env.data.contact)
+    pads = [
+        env.model.body(env.sim_env.robots[0].gripper["right"].pad_body(s)).id
+        for s in ("right", "left")
+    ]
+    assert not any(
+        set(env.model.geom_bodyid[[c.geom1, c.geom2]]) & set(pads) for c in env.data.contact
+    )
     commands = []
     for _ in range(4):
         obs, _, terminated, _, info = env.step(np.zeros(6, np.float32))
@@ -170,7 +175,10 @@ def test_touch_sensor_sees_its_pad(env):
         grid = [i for i in range(m.ngeom) if f"_{side}_taxel_" in m.geom(i).name]
         corners = np.array(np.meshgrid([-1, 1], [-1], [-1, 1])).reshape(3, -1).T  # face: box -y
         points = np.concatenate(
-            [d.geom_xpos[g] + (corners * m.geom_size[g]) @ d.geom_xmat[g].reshape(3, 3).T for g in grid]
+            [
+                d.geom_xpos[g] + (corners * m.geom_size[g]) @ d.geom_xmat[g].reshape(3, 3).T
+                for g in grid
+            ]
         )
         local = (points - d.site_xpos[site]) @ d.site_xmat[site].reshape(3, 3)
         assert (local[:, 2] < 0).all()  # the face is in front of the site (it looks along -z)
@@ -341,7 +349,9 @@ def test_sensors_in_the_last_substep_only_change_nothing(touch_env, monkeypatch)
 
     def recording(self):
         original(self)
-        flags.append(bool(self.sim.model._model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_SENSOR))
+        flags.append(
+            bool(self.sim.model._model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_SENSOR)
+        )
 
     monkeypatch.setattr(type(sim), "_sensors_only_in_last_substep", recording)
     actions = np.random.default_rng(3).uniform(-0.3, 0.3, (8, 6)).astype(np.float32)
@@ -357,7 +367,9 @@ def test_sensors_in_the_last_substep_only_change_nothing(touch_env, monkeypatch)
         traces.append(trace)
     sim.touch_every_substep = False
     assert flags == ([True] * 24 + [False]) * len(actions)  # off in 24 substeps of each step
-    assert not touch_env.model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_SENSOR  # on between steps
+    assert (
+        not touch_env.model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_SENSOR
+    )  # on between steps
     assert traces[0][-3].any()  # the hand holds the handle: the maps are not trivially equal
     for a, b in zip(*traces):
         np.testing.assert_array_equal(a, b)
@@ -380,7 +392,9 @@ def test_arm_control_shortcut_gives_robosuites_torques(touch_env):
     finally:
         sim.robosuite_control = False
     assert np.abs(traces[0][0][:7]).max() > 0  # the arm's torques are live
-    np.testing.assert_allclose(traces[0][0], traces[1][0], rtol=0, atol=1e-9)  # first step's commands
+    np.testing.assert_allclose(
+        traces[0][0], traces[1][0], rtol=0, atol=1e-9
+    )  # first step's commands
     # Later steps start from states ~1e-13 apart, which the handle's contacts amplify (joint
     # angles 6e-4 apart after 6 steps of U(+-0.5) actions): the same physics, not the same bits.
     # Each path alone is deterministic (test_deterministic_under_a_seed).

@@ -1,4 +1,6 @@
-"""m3l/Door-v0 against the release's measured numbers (docs/fidelity.md#door-as-the-release-measures).
+"""m3l/Door-v0 against the release's measured numbers.
+
+See docs/fidelity.md#door-as-the-release-measures for the table of both.
 
 The release was rebuilt and run for this project (its MuJoCo 3.1.6 and XML) on a reference run:
 door at (0.07, 0) with yaw -1.696 rad, 10 zero actions, then 40 actions drawn from U(-0.3, 0.3)
@@ -49,7 +51,10 @@ def pad_record(env: DoorEnv, raw: TouchGridReader, pads: dict) -> dict:
         shear_x, shear_y, normal = maps[3 * k : 3 * k + 3]
         contact, count = 0.0, 0
         for i, c in enumerate(env.data.contact):
-            if env.model.geom_bodyid[c.geom1] == pads[side] or env.model.geom_bodyid[c.geom2] == pads[side]:
+            if (
+                env.model.geom_bodyid[c.geom1] == pads[side]
+                or env.model.geom_bodyid[c.geom2] == pads[side]
+            ):
                 mujoco.mj_contactForce(env.model, env.data, i, force)
                 contact, count = contact + force[0], count + 1
         record[side] = {

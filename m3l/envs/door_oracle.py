@@ -76,7 +76,9 @@ class DoorOracle:
         right, left = d.geom_xpos[tips]
         across = (right - left) / np.linalg.norm(right - left)
         along = d.geom_xmat[tips[0]].reshape(3, 3)[:, 2]  # the finger's direction
-        offset = d.geom_xpos[m.geom(env.sim_env.door.naming_prefix + "handle").id] - (right + left) / 2
+        offset = (
+            d.geom_xpos[m.geom(env.sim_env.door.naming_prefix + "handle").id] - (right + left) / 2
+        )
         action = np.zeros(6, np.float32)
         move = (across @ offset) * across + (along @ offset) * along
         action[:3] = np.clip(move / OSC_POS_SCALE, -1.0, 1.0)

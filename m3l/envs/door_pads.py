@@ -60,11 +60,11 @@ class Robotiq85TactileGripper(Robotiq85Gripper):
     FACE_Z0 = 0.03242 - 0.01875  # bottom edge of the fingertip box
     SITE_POS = (0.0, 0.04, 0.020)  # touch site in the pad body (the release's)
     SIDES = ("right", "left")  # the order of the tactile channels
-    # The gripper's links a pad must never collide with (the pads are children of the inner fingers).
+    # The gripper's links a pad must never collide with (pads are children of the inner fingers).
     LINKS = ("outer_knuckle", "inner_finger", "inner_knuckle")
 
     def attach_tactile_pads(self, spec: mujoco.MjSpec, resolution: int) -> tuple[str, ...]:
-        """Add pad boxes, a visual pad, a touch site and a touch_grid per finger; return sensor names."""
+        """Add pad boxes, a visual pad, a touch site and a touch_grid per finger; return sensors."""
         sensors = [self._add_pad(spec, side, resolution) for side in self.SIDES]
         self._exclude_gripper_contacts(spec)
         return tuple(sensors)

@@ -167,11 +167,15 @@ class TactileDoor(Door):
                 robot.composite_controller.update_state()
                 robot.composite_controller.set_goal(action)
             if self._arm_osc is None:
-                self._arm_osc = ArmOSC(robot.part_controllers["right"], self.sim.model._model, self.sim.data._data)
+                self._arm_osc = ArmOSC(
+                    robot.part_controllers["right"], self.sim.model._model, self.sim.data._data
+                )
             arm = robot._ref_actuators_indexes_dict["right"]
             low, high = self.sim.model.actuator_ctrlrange[arm].T
             self.sim.data.ctrl[arm] = np.clip(self._arm_osc.torques(), low, high)
-        self.grip_command = float(np.clip(self.grip_command + GRIP_SPEED * np.sign(action[-1]), -1, 1))
+        self.grip_command = float(
+            np.clip(self.grip_command + GRIP_SPEED * np.sign(action[-1]), -1, 1)
+        )
         actuators = robot._ref_actuators_indexes_dict[robot.get_gripper_name("right")]
         low, high = self.sim.model.actuator_ctrlrange[actuators].T
         self.sim.data.ctrl[actuators] = (high + low) / 2 + (high - low) / 2 * self.grip_command
