@@ -73,8 +73,10 @@ THROUGHPUT: dict[str, Constant] = {
     "env_insertion_vision": Constant(101.6, "steps/s", _ENV_SRC + " (32x32 pads; touch still simulated)"),
     "env_insertion_touch": Constant(170.6, "steps/s", _ENV_SRC + " (32x32 pads)"),
     # door: robosuite's Panda + OSC controller at 20 Hz; physics + pads cost more than insertion
-    "env_door_vision_and_touch": Constant(18.7, "steps/s", _DOOR_SRC + " (32x32 pads)"),
-    "env_door_vision": Constant(18.7, "steps/s", _DOOR_SRC + " (32x32 pads, as vision+touch: same physics)"),
+    # 18.7 steps/s measured idle before the door took the release's 4x multisampling; scaled by
+    # the CPU time per step of that change measured in one run (68.1 -> 99.1 ms), not remeasured.
+    "env_door_vision_and_touch": Constant(12.9, "steps/s", _DOOR_SRC + " (32x32 pads), x0.69 for MSAA"),
+    "env_door_vision": Constant(12.9, "steps/s", _DOOR_SRC + " (as vision+touch: same physics), x0.69 for MSAA"),
     "env_hand_vision_and_touch": Constant(169.9, "steps/s", _HAND_SRC),
     "env_hand_vision": Constant(174.1, "steps/s", _HAND_SRC),
     # Parallel efficiency of n_envs worker processes on n_envs dedicated cores (memory bandwidth,
