@@ -60,8 +60,9 @@ def test_running_feature_norm_standardises_with_statistics_it_does_not_different
     norm = p.features_extractor.norm
     assert torch.equal(features(p, obs), raw)  # untracked: the identity, mean 0 and variance 1
     norm.tracking = True
-    features(p, obs)
+    assert torch.equal(features(p, obs), raw)  # fixed while gathering: the rollout's states wait
     norm.tracking = False
+    norm.commit()
     out = features(p, obs)
     assert out.mean(0).abs().max() < 1e-3 and (out.std(0, unbiased=False) - 1).abs().max() < 0.05
     assert relative_spread(raw.numpy()) < 0.1 and relative_spread(out.numpy()) > 1.0

@@ -131,13 +131,14 @@ class PPOMAE(PPO):
         the policy's ``amp_dtype``. A running feature norm updates its statistics here only."""
         norm = self.policy.features_extractor.norm  # model.feature_norm: running (m3l/models/remedies.py)
         if norm is not None:
-            norm.tracking = True  # its statistics follow the rollouts' states, fixed in the update
+            norm.tracking = True  # gathers the rollout's states; merged when it ends
         try:
             with th.inference_mode():
                 return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
         finally:
             if norm is not None:
                 norm.tracking = False
+                norm.commit()
 
     def _rep_loss(self, obs: dict[str, th.Tensor], tokens: dict | None = None, inputs: dict | None = None):
         mae = self.policy.mae

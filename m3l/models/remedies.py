@@ -33,13 +33,17 @@ enough to be steady within an update, short enough to follow the encoder as it l
 class RunningNorm(nn.Module):
     """Centre and scale features by running per-dimension statistics, no gradient through them.
 
-    The statistics are buffers (saved in checkpoints, moved with the module) updated only while
-    ``tracking`` is on: the learner turns it on for its rollouts, so they are fixed during an update
-    (the ratio of PPO's first minibatch is exactly 1) and during evaluation. Until the first tracked
-    batch they are mean 0, variance 1: the identity. The gradient reaches the encoder scaled by
-    1/std, which is the point: the state-dependent part of the features is what the heads learn on.
-    ``eps`` is below the variances it meets (~1e-7 at initialisation) and above float32's rounding
-    of features of size ~1 (~1e-14 squared), so a constant dimension stays finite.
+    The statistics are buffers (saved in checkpoints, moved with the module). While ``tracking``
+    is on (the learner's rollouts) each batch's moments are gathered aside, and :meth:`commit`
+    merges them when the rollout ends: the normalisation is fixed during a rollout, during the
+    update that follows (the ratio of PPO's first minibatch is exactly 1) and in evaluation. A
+    normalisation that moved within the rollout would let the critic fit the drift of the
+    statistics instead of the state (measured: docs/evidence/look_probes/). Until the first commit
+    the statistics are mean 0, variance 1, the identity, so the first rollout is the paper's.
+    The gradient reaches the encoder scaled by 1/std, which is the point: the state-dependent part
+    of the features is what the heads learn on. ``eps`` is below the variances it meets (~1e-7 at
+    initialisation) and above float32's rounding of features of size ~1, so a constant dimension
+    stays finite.
     """
 
     def __init__(self, dim: int, eps: float = 1e-10, window: int = FEATURE_NORM_WINDOW) -> None:
@@ -48,10 +52,11 @@ class RunningNorm(nn.Module):
         self.register_buffer("mean", torch.zeros(dim))
         self.register_buffer("var", torch.ones(dim))
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self._pending: list[torch.Tensor] = []
 
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
-        """Merge a batch's statistics (Chan et al.'s parallel update, the count capped at
+        """Merge a batch's statistics now (Chan et al.'s parallel update, the count capped at
         ``window``); the first batch replaces the identity."""
         x = x.detach().float()
         b = x.shape[0]
@@ -63,9 +68,16 @@ class RunningNorm(nn.Module):
         self.mean.copy_(self.mean + w * delta if n else mean)
         self.count.fill_(min(n + b, self.window))
 
+    @torch.no_grad()
+    def commit(self) -> None:
+        """Merge the batches gathered since the last commit, as one batch."""
+        if self._pending:
+            self.update(torch.cat(self._pending))
+        self._pending = []
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.tracking:
-            self.update(x)
+            self._pending.append(x.detach().float().clone())
         return (x - self.mean) / torch.sqrt(self.var + self.eps)
 
     def undo(self, y: torch.Tensor) -> torch.Tensor:
