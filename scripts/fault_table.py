@@ -65,7 +65,7 @@ SPEC = {
     "report": {"env_figures": [], "bootstrap_reps": 20, "curve_bins": 4, "mae": {"samples": 2}},
 }
 STEPS = list(range(32, 129, 32))  # the log rows and checkpoints of the finished run
-STAGES = ("train", "evaluate", "aggregate", "claims", "figures", "cost estimate")
+STAGES = ("train", "evaluate", "aggregate", "claims", "figures", "cost estimate", "DAG")
 
 
 @dataclass
@@ -534,6 +534,40 @@ def cost_calibration(kind: str) -> Callable[[Tree], Outcome]:
     return inject
 
 
+# --- the DAG --------------------------------------------------------------------------------------------
+
+def snakemake_command() -> str | None:
+    """The snakemake beside this python, else on PATH (None: the DAG injection cannot run)."""
+    beside = Path(sys.executable).parent / "snakemake"
+    return str(beside) if beside.is_file() else shutil.which("snakemake")
+
+
+def dag_two_invocations(tree: Tree) -> Outcome:
+    """Two ``snakemake`` invocations on one results tree at once (a user and a cron job, or a
+    resubmitted driver): the second must refuse, the first complete."""
+    snakemake = snakemake_command()
+    fakes = REPO / "tests" / "with_fakes.py"
+    cmd = [snakemake, "all", "-s", str(REPO / "Snakefile"), "--directory", str(tree.root), "--cores", "1",
+           "--config", f"spec={tree.spec}", "results_root=results", "figures_dir=figures",
+           f"launcher={sys.executable} {fakes}", f"preload={fakes}"]
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    tree.unfinish()  # work for the first invocation: training resumes, everything after it reruns
+    for path in (tree.run.eval_csv, tree.run.eval_json, *tree.tables.glob("*.csv"), *tree.tables.glob("*.md")):
+        path.unlink()
+    shutil.rmtree(tree.root / "figures", ignore_errors=True)
+    first = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    locks, deadline = tree.root / ".snakemake" / "locks", time.time() + 300
+    while not (locks.is_dir() and any(locks.iterdir())) and first.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    second = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    said = (second.stdout + second.stderr).strip()
+    first_out, _ = first.communicate(timeout=1200)
+    refused = second.returncode != 0 and "Directory cannot be locked" in said and first.returncode == 0
+    line = next((x for x in said.splitlines() if "cannot be locked" in x), said[-200:])
+    lost = lost_training(tree) + lost_eval(tree) + lost_tables(tree) if first.returncode == 0 else 1
+    return Outcome("two processes at once", "DAG", False, refused, lost, line)
+
+
 INJECTIONS: list[Callable[[Tree], Outcome]] = [
     train_sigkill, train_kill_mid_checkpoint, train_torn_log, train_garbage_log,
     *(train_checkpoint(k) for k in ("torn", "empty", "garbage")),
@@ -550,13 +584,14 @@ INJECTIONS: list[Callable[[Tree], Outcome]] = [
     *(table_read("figures", "curves.csv", k) for k in ("torn", "empty", "garbage")),
     figures_enospc,
     *(cost_calibration(k) for k in ("torn", "empty", "garbage")),
+    dag_two_invocations,
 ]
 
 NOT_COVERED = [
-    "the Snakemake DAG and a SLURM job: their jobs run the commands above, so the same files are "
-    "read and written the same way, but no fault is injected through them here (two DAG invocations "
-    "on one results tree meet Snakemake's own lock of the working directory; a job's SIGKILL is "
-    "the train row's SIGKILL)",
+    "the DAG's and a SLURM job's own faults beyond two DAG invocations at once: their jobs run the "
+    "commands above, so the same files are read and written the same way, but no fault is injected "
+    "through Snakemake's or SLURM's machinery here (a job's SIGKILL is the train row's SIGKILL; "
+    "tests/test_slurm.py requeues a real SLURM job twice)",
     "SIGKILL in the middle of every write: the trainer is killed at a random moment (a real "
     "SIGKILL), and the leftovers of a kill mid-write (a temp file beside the target, a torn last "
     "log row) are planted, rather than a kill timed into each write",
@@ -569,7 +604,8 @@ NOT_COVERED = [
 
 def run_all(names: list[str] | None = None, log: Callable[[str], None] = print) -> list[Outcome]:
     """Each injection on its own copy of the finished pipeline."""
-    chosen = [f for f in INJECTIONS if not names or f.__name__ in names]
+    chosen = [f for f in INJECTIONS if (not names or f.__name__ in names)
+              and (f is not dag_two_invocations or snakemake_command())]
     out = []
     with tempfile.TemporaryDirectory(prefix="m3l-faults-") as tmp:
         base = build(Path(tmp) / "base")

@@ -24,6 +24,8 @@ def finished(tmp_path_factory):
 
 @pytest.mark.parametrize("inject", faults.INJECTIONS, ids=lambda f: f.__name__)
 def test_a_fault_is_survived_or_diagnosed_and_nothing_is_lost(inject, finished, tmp_path):
+    if inject is faults.dag_two_invocations and faults.snakemake_command() is None:
+        pytest.skip("snakemake not installed")
     copy = tmp_path / "tree"
     shutil.copytree(finished.root, copy)
     outcome = inject(faults.Tree(copy))
