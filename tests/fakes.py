@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from m3l.catalog import TaskEntry, register_task
+from m3l.catalog import TASK_TABLE, TaskEntry, register_task
 
 
 class FakeVisuoTactileEnv(gym.Env):
@@ -54,6 +54,10 @@ class FakeVisuoTactileEnv(gym.Env):
 
 
 def register_fake_tasks() -> None:
+    """Once per process: conftest registers them, and scripts the tests load (fault_table.py)
+    register them again for their own command-line use; a second registration is refused."""
+    if "fake" in TASK_TABLE:
+        return
     register_task("fake", TaskEntry(2, 3, factory=FakeVisuoTactileEnv, env_options=("pad_resolution",)))
     register_task("fake_hand", TaskEntry(1, 20, factory=FakeVisuoTactileEnv,
                                          default_kwargs={"num_tactile": 1, "action_dim": 20}))
