@@ -7,7 +7,7 @@ A run is any directory under docs/evidence/ holding config.yaml, train_log.csv a
 scripts/collect_evidence.py copies them). Its row: where it lives, task, method (and variant),
 env steps trained, model width, the machine (machine.json of its experiment), the first and last
 training return (stochastic, rolling episode mean), the last training success, and the harness
-evaluation's success and return per condition. The "what it shows" column is the only
+evaluation's success and return per condition, and which version of its task's env it ran on. The "what it shows" column is the only
 hand-written part: docs/evidence/shows.yaml maps a run's directory to one sentence. Numbers are
 never typed by hand, so the table cannot drift from the evidence.
 """
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -29,6 +30,16 @@ EVIDENCE = ROOT / "docs" / "evidence"
 README = EVIDENCE / "README.md"
 SHOWS = EVIDENCE / "shows.yaml"
 BEGIN, END = "<!-- evidence-table:begin -->", "<!-- evidence-table:end -->"
+
+# The commit from which each task's env gives the policy what the release gave it (its grip,
+# sensors, camera and scene matched to the release's measured numbers: docs/fidelity.md). A run
+# evaluated at a commit that contains it ran on that env; any other ran on the earlier one, whose
+# touch and pictures were weaker, and its numbers do not carry over.
+RELEASE_MATCHED_SINCE = {
+    "insertion": "1688d9f",
+    "door": "b7e2215",
+    "hand": "7e701c0",
+}
 
 
 def run_dirs(root: Path = EVIDENCE) -> list[Path]:
@@ -45,6 +56,21 @@ def machine_of(run: Path, root: Path) -> str:
         if parent == root:
             break
     return "?"
+
+
+def env_version(run: Path, task: str) -> str:
+    """"release-matched" or "earlier", from the commit eval.json records; "?" when git cannot say
+    (no eval.json, a task without an entry, or no repository history)."""
+    provenance = RunDir(run).eval_json
+    since = RELEASE_MATCHED_SINCE.get(task)
+    if since is None or not provenance.is_file():
+        return "?"
+    commit = (json.loads(provenance.read_text()).get("git") or {}).get("commit")
+    if not commit:
+        return "?"
+    answer = subprocess.run(["git", "merge-base", "--is-ancestor", since, commit], cwd=ROOT,
+                            capture_output=True, check=False)
+    return {0: "release-matched", 1: "earlier"}.get(answer.returncode, "?")
 
 
 def row(run: Path, root: Path, shows: dict[str, str]) -> dict[str, str]:
@@ -68,6 +94,7 @@ def row(run: Path, root: Path, shows: dict[str, str]) -> dict[str, str]:
         "env steps": f"{int(log.env_steps.iloc[-1]):,}",
         "model": f"dim {cfg['model']['dim']}, depth {cfg['model']['depth']}",
         "machine": machine_of(run, root),
+        "env": env_version(run, cfg["task"]),
         "training return, first -> last": f"{log.episode_return.iloc[0]:.3g} -> {log.episode_return.iloc[-1]:.3g}",
         "training success, last": f"{log.success_rate.iloc[-1]:.0%}",
         "eval train: success, return": cond("train"),

@@ -27,5 +27,18 @@ def test_table_rows_come_from_the_files(tmp_path):
     table = load_script("evidence_table").table(tmp_path, tmp_path / "shows.yaml")
     line = table.splitlines()[2]
     cells = [c.strip() for c in line.strip("|").split("|")]
-    assert cells[1:] == ["door", "m3l", "2,400", "dim 64, depth 2", "2-core Test CPU (AMX)", "5 -> 7.5", "25%",
+    assert cells[1:] == ["door", "m3l", "2,400", "dim 64, depth 2", "2-core Test CPU (AMX)", "?", "5 -> 7.5", "25%",
                          "50% of 2, 155", "0% of 2, 6", "it opens the door"]
+
+
+def test_env_column_names_the_env_a_run_was_evaluated_on(tmp_path):
+    """A run evaluated before its task's env matched the release is marked "earlier", one after it
+    "release-matched": the numbers of the two do not compare."""
+    evidence = load_script("evidence_table")
+    run = tmp_path / "run"
+    run.mkdir()
+    for commit, expected in (("69f2c0b", "earlier"), (evidence.RELEASE_MATCHED_SINCE["door"], "release-matched"),
+                             ("0" * 40, "?")):
+        (run / "eval.json").write_text(json.dumps({"git": {"commit": commit}}))
+        assert evidence.env_version(run, "door") == expected, commit
+    assert evidence.env_version(run, "not_a_task") == "?"
