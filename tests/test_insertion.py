@@ -253,7 +253,11 @@ def test_golden_physics_after_reset():
 # jointless child body, so its collision tree is no longer stale after the inertia of the
 # selected peg is set (contacts with the pads, walls and floor were being dropped): tactile sum
 # 8.64 -> 8.68, the peg hangs 0.17 mm lower and 0.7 mm further along x after 10 steps.
-GOLDEN = {"ncon": 28, "tactile_sum": 8.682216, "peg_pos": [-0.07808830, -0.08147707, 0.11575301]}
+# Changed deliberately a third time (docs/fidelity.md#insertion): the release's finger drive (104 N a
+# pad on this handle instead of 5.4 N), its peg mass (x2) and its grasp height (48.3 mm instead of
+# 49.7 mm): the pads press deeper, so ncon 28 -> 56 and the symlog sum 8.68 -> 79.4; the heavier
+# peg hangs 4.7 mm lower on the base servo.
+GOLDEN = {"ncon": 56, "tactile_sum": 79.377411, "peg_pos": [-0.07815357, -0.08212062, 0.11109892]}
 
 
 def test_every_peg_name_resolves():

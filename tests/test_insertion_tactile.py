@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from m3l.envs.insertion import ACTION_RANGES, GRASP_HEIGHT, InsertionEnv
+from m3l.envs.insertion import ACTION_RANGES, InsertionEnv, grasp_height
 from m3l.envs.insertion_scene import HANDLE_HEIGHT, PAD_HEIGHT, PEG_HEIGHT, WALL_HEIGHT
 
 PAD = 32
@@ -19,13 +19,15 @@ SEEDS = (0, 1, 2)
 NORMAL = {"right": 2, "left": 5}  # obs["tactile"]: (shear x, shear y, normal) per pad, right first
 
 
-def handle_overlap_fraction() -> float:
+def handle_overlap_fraction(handle: str) -> float:
     """Fraction of the pad's height that the handle covers, from the grasp height.
 
-    The pad centre sits GRASP_HEIGHT above the peg bottom; the handle spans
-    [PEG_HEIGHT, PEG_HEIGHT + HANDLE_HEIGHT] above it.
+    The pad centre sits grasp_height() above the peg bottom; the handle spans
+    [PEG_HEIGHT, PEG_HEIGHT + HANDLE_HEIGHT] above it (the square peg under the square handle
+    also touches the pad's lowest rows; that is not counted here).
     """
-    pad_lo, pad_hi = GRASP_HEIGHT - PAD_HEIGHT / 2, GRASP_HEIGHT + PAD_HEIGHT / 2
+    height = grasp_height(f"square/{handle}")
+    pad_lo, pad_hi = height - PAD_HEIGHT / 2, height + PAD_HEIGHT / 2
     lo, hi = max(pad_lo, PEG_HEIGHT), min(pad_hi, PEG_HEIGHT + HANDLE_HEIGHT)
     return max(hi - lo, 0.0) / PAD_HEIGHT
 
@@ -47,15 +49,16 @@ def reset_maps(env: InsertionEnv, handle: str, seed: int) -> np.ndarray:
     return obs["tactile"]
 
 
-def test_overlap_is_most_of_the_pad():
-    """Sanity of the geometry the thresholds below are relative to (~24.7 of 32 rows)."""
-    assert 0.6 < handle_overlap_fraction() <= 1.0
+@pytest.mark.parametrize("handle", ["square30", "round17", "round22"])
+def test_overlap_is_most_of_the_pad(handle):
+    """Sanity of the geometry the thresholds below are relative to (19.5-26.6 of 32 rows)."""
+    assert 0.6 < handle_overlap_fraction(handle) <= 1.0
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_flat_handle_lights_the_overlapping_pad_area(env, seed):
     tactile = reset_maps(env, "square30", seed)
-    overlap_taxels = handle_overlap_fraction() * PAD * PAD
+    overlap_taxels = handle_overlap_fraction("square30") * PAD * PAD
     for side, channel in NORMAL.items():
         lit = int(np.count_nonzero(tactile[channel]))
         print(f"square30 seed {seed} {side}: {lit} taxels lit of {overlap_taxels:.0f} overlapping")
@@ -66,7 +69,7 @@ def test_flat_handle_lights_the_overlapping_pad_area(env, seed):
 @pytest.mark.parametrize("seed", SEEDS)
 def test_cylinder_gives_a_contact_line_along_the_pad(env, handle, seed):
     tactile = reset_maps(env, handle, seed)
-    overlap_rows = handle_overlap_fraction() * PAD
+    overlap_rows = handle_overlap_fraction(handle) * PAD
     for side, channel in NORMAL.items():
         rows = np.flatnonzero(np.any(tactile[channel] != 0, axis=1))
         assert rows.size, f"{side} pad does not touch {handle}"
@@ -115,10 +118,11 @@ def test_pressing_the_peg_on_the_wall_top_reverses_the_along_finger_shear(env, h
     its pad's +y, so the site's y axis is the pad's -z, world up on both fingers. Hanging, the
     force-weighted shear (the sum over taxels, in newtons) is negative on both pads. A gentle
     press must turn it positive on both pads: 8 mm off the hole (more than the 1.25 mm
-    clearance) the peg lands on the wall top, and the base target 10 mm below the contact makes
-    the servo (100 N/m) push 1 N down, more than the peg's weight (0.54-0.59 N), so the pads
-    must hold the peg up against ~0.5 N of push; their friction (0.9 x 5.4 N a pad) keeps the
-    grip. A press shallower than m g / kp (5.4 mm) only unloads the pads, without reversing.
+    clearance) the peg lands on the wall top, and the base target 20 mm below the contact makes
+    the servo (100 N/m) push 2 N down, more than the peg's weight (1.06-1.47 N), so the pads
+    must hold the peg up against ~0.5-0.9 N of push; their friction (0.9 x 69-191 N a pad) keeps
+    the grip. A press shallower than m g / kp (10.6-14.7 mm) only unloads the pads, without
+    reversing.
     """
     _, info = env.reset(seed=0, options={"peg": f"square/{handle}"})
     # The base servo sits m g / kp below its target: command relative to the target, not the base.
@@ -126,7 +130,7 @@ def test_pressing_the_peg_on_the_wall_top_reverses_the_along_finger_shear(env, h
     over_wall = info["target_pos"] + [0.008, 0.0, 0.0]
     drive(env, np.array([*over_wall[:2], info["peg_pos"][2]]), servo_offset, 90)
     hanging = drive(env, over_wall + [0, 0, WALL_HEIGHT + 0.003], servo_offset, 80)
-    pressed = drive(env, over_wall + [0, 0, WALL_HEIGHT - 0.010], servo_offset, 60)
+    pressed = drive(env, over_wall + [0, 0, WALL_HEIGHT - 0.020], servo_offset, 60)
     shear = {}
     for name, state in (("hanging", hanging), ("pressed", pressed)):
         forces = unsymlog(state["tactile"])

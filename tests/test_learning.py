@@ -62,7 +62,10 @@ PPO_SETTINGS = {
     "model": {"dim": 16, "depth": 1, "heads": 2, "mlp_dim": 32, "decoder_dim": 16,
               "decoder_depth": 1, "decoder_heads": 2, "decoder_mlp_dim": 32, "net_arch": [32, 32]},
     "env": {"pad_resolution": 8, "max_episode_steps": 60, "vec_env": "dummy",
-            "kwargs": {"pegs": ["square/square30"], "start_range": 0.0, "hole_offset_range": [0.0, 0.0]}},
+            # look "fast": the release's shadow pass would make this test's 3,600 frames ~35x
+            # dearer on a CPU rasteriser; what is learned here does not hinge on shadows.
+            "kwargs": {"pegs": ["square/square30"], "start_range": 0.0, "hole_offset_range": [0.0, 0.0],
+                       "look": "fast"}},
 }
 EVAL_EPISODES = 20  # the goal's count; with this placement and a deterministic policy: identical
 RIM_HEIGHT = 0.035  # m: peg bottom at most 9 mm above the 26 mm wall top, i.e. down at the hole
@@ -147,7 +150,7 @@ MAX_PIXEL_RATIO = 1.3  # trained pixel error / per-patch-mean error
 
 def insertion_observations(n: int, seed: int) -> dict[str, torch.Tensor]:
     """``n`` frames (image, both pads) of oracle and random-action episodes on the training pegs."""
-    env = InsertionEnv(pad_resolution=32)
+    env = InsertionEnv(pad_resolution=32, look="fast")  # 1,200 frames: see PPO_SETTINGS on the look
     oracle, rng = InsertionOracle(), np.random.default_rng(seed)
     images, taxels = [], []
     try:

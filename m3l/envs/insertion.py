@@ -25,6 +25,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
+from shapely.affinity import scale
+from shapely.geometry import Polygon, box
 
 from m3l.catalog import CONDITIONS, IMAGE_SIZE, STATE_TYPES
 from m3l.envs.common import (
@@ -39,8 +41,10 @@ from m3l.envs.insertion_scene import (
     GROUP_INACTIVE,
     GROUP_VISIBLE,
     HANDLES,
+    LOOKS,
     PAD_HALF_THICKNESS,
     PAD_HEIGHT,
+    PAD_WIDTH,
     PEG_HEIGHT,
     WORLD_CONAFFINITY,
     WORLD_CONTYPE,
@@ -69,9 +73,14 @@ SUCCESS_REWARD = 1000.0
 START_RANGE = 0.1  # gripper start x, y ~ U[-0.1, 0.1] (the release)
 # hole x, y ~ U[0, 0.05): one-sided, as the release (docs/fidelity.md#insertion)
 HOLE_OFFSET_RANGE = (0.0, 0.05)
-GRASP_HEIGHT = PEG_HEIGHT + PAD_HEIGHT / 2 + 0.001  # pad centre above the peg bottom
+# Pad centre above the peg bottom after the release's scripted grasp, per handle: its fingers
+# close at a fixed base height and the 2F-85's pads ride an arc, so the wider the handle, the
+# higher the pads (docs/fidelity.md#insertion).
+GRASP_HEIGHTS = {"square30": 0.0463, "round17": 0.0483, "round22": 0.0531}
+SHOULDER_CLEARANCE = 5e-4  # pad bottom above a peg section that is wider than its handle
+PEG_DENSITY = 2000.0  # kg/m^3: the release's pegs carry mass twice (visual and collision geoms)
 
-FINGER_CLOSED = 0.8  # the fixed gripping command (the servo is force-limited)
+FINGER_COMMAND = 200.0  # the release's fixed gripping command (ctrl range 0-255)
 
 
 def resolve_pegs(pegs: Sequence[str]) -> tuple[str, ...]:
@@ -100,7 +109,7 @@ class GraspState:
 
 
 class InsertionEnv(gym.Env):
-    """Peg insertion with two 32x32x3 tactile pads and a 64x64 oblique camera."""
+    """Peg insertion with two 32x32x3 tactile pads and the release's 64x64 camera 0."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(1 / (0.002 * SUBSTEPS))}  # noqa: RUF012
 
@@ -111,9 +120,10 @@ class InsertionEnv(gym.Env):
         pegs: Sequence[str] | None = None,
         pad_resolution: int = 32,
         render_mode: str | None = None,
-        camera: str = "oblique",
+        camera: str = "close_oblique",
         start_range: float = START_RANGE,
         hole_offset_range: Sequence[float] = HOLE_OFFSET_RANGE,
+        look: str = "release",
     ):
         """``start_range`` and ``hole_offset_range`` default to the paper's (release's) placement.
 
@@ -121,6 +131,9 @@ class InsertionEnv(gym.Env):
         gripper's start (``start_range=0, hole_offset_range=(0, 0)``): gripper x, y ~
         U[-start_range, start_range], hole x, y ~ U[lo, hi). Any other value is an easier (or
         harder) task than the paper's and is recorded as such in the run's config.
+
+        ``look="fast"`` renders without the release's shadows, floor reflection and
+        multisampling: a cheaper frame with the same camera and scene, other pixels.
         """
         self.state_type = check_choice("state_type", state_type, STATE_TYPES)
         self.condition = check_choice("condition", condition, CONDITIONS)
@@ -129,7 +142,8 @@ class InsertionEnv(gym.Env):
         self.pegs = resolve_pegs(pegs) if pegs is not None else CONDITION_PEGS[condition]
         self.start_range, self.hole_offset_range = _check_placement(start_range, hole_offset_range)
 
-        self.model = build_spec(pad_resolution, ACTION_RANGES).compile()
+        self.look = check_choice("look", look, LOOKS)
+        self.model = build_spec(pad_resolution, ACTION_RANGES, look).compile()
         self.data = mujoco.MjData(self.model)
         self.ids = scene_ids(self.model)
         self.camera = check_choice("camera", camera, [self.model.camera(i).name for i in range(self.model.ncam)])
@@ -186,10 +200,10 @@ class InsertionEnv(gym.Env):
         d.qpos[ids.finger_qpos] = ids.finger_coef * self._driver_angle_for_gap(_handle_half_width(peg) + 1e-3)
         mujoco.mj_forward(m, d)
         pads = np.mean([d.xpos[b] for b in ids.pad_bodies], axis=0)
-        d.qpos[ids.peg_qpos : ids.peg_qpos + 3] = pads - np.array([0, 0, GRASP_HEIGHT])
+        d.qpos[ids.peg_qpos : ids.peg_qpos + 3] = pads - np.array([0, 0, grasp_height(peg)])
         d.qpos[ids.peg_qpos + 3 : ids.peg_qpos + 7] = [1, 0, 0, 0]
         d.ctrl[:3] = 0.0
-        d.ctrl[3] = FINGER_CLOSED
+        d.ctrl[3] = FINGER_COMMAND
         gravity = m.opt.gravity.copy()
         m.opt.gravity[:] = 0
         mujoco.mj_step(m, d, nstep=40)  # 0.08 s: contact and the grip force build up
@@ -229,8 +243,11 @@ class InsertionEnv(gym.Env):
             self._activate(peg)
             self.peg = peg
         grasp = self._grasp(peg)
+        # Draw both before applying either option, so a fixed hole leaves the start's draw as it was.
         hole = self.np_random.uniform(*self.hole_offset_range, size=2)
         start = np.array([*self.np_random.uniform(-self.start_range, self.start_range, size=2), 0.0])
+        hole = _option_xy(options, "hole", hole)
+        start[:2] = _option_xy(options, "start", start[:2])
 
         m, d, ids = self.model, self.data, self.ids
         mujoco.mj_resetData(m, d)
@@ -317,8 +334,40 @@ _GRASP_CACHE: dict[tuple[int, str], GraspState] = {}
 _INERTIA_CACHE: dict[tuple[str, str], tuple[float, np.ndarray, np.ndarray, np.ndarray]] = {}
 
 
+def _option_xy(options: dict[str, Any], key: str, drawn: np.ndarray) -> np.ndarray:
+    """``options[key]`` as an (x, y) in metres (a reference state, e.g. the fidelity tests'), else ``drawn``."""
+    if key not in options:
+        return drawn
+    xy = np.asarray(options[key], dtype=float)
+    if xy.shape != (2,) or not np.all(np.abs(xy) <= ACTION_RANGES[0, 1] / 2):
+        raise ValueError(f"reset option {key}={options[key]!r} must be (x, y) in metres, each within +-{ACTION_RANGES[0, 1] / 2}")
+    return xy
+
+
 def _handle_half_width(peg: str) -> float:
     return HANDLES[peg.split("/")[1]][1]
+
+
+def grasp_height(peg: str) -> float:
+    """Height of the pads' centre above the peg's bottom in the settled grasp of ``peg``.
+
+    The release's height for the handle, unless the section reaches under a pad (the triangle's
+    apex, the vertical, the rhombus and the V across the fingers): there the release's closing
+    pads came down on the section's top face, so ours start just above it. A flat handle's face
+    may be flush with the section's (the square peg under the square handle: one grip face); a
+    round handle touches the pad on one line, so a section reaching that line already counts.
+    """
+    section, handle = peg.split("/")
+    height = GRASP_HEIGHTS[handle]
+    kind, half_width = HANDLES[handle]
+    mm = 1e3 * np.array([PAD_WIDTH / 2, half_width, 2 * PAD_HALF_THICKNESS])
+    reach = mm[1] + (1e-3 if kind == "box" else -0.1)  # mm from the axis where the pad begins
+    pad = box(-mm[0], reach, mm[0], mm[1] + mm[2])  # one pad's footprint, mm (as the sections)
+    outline = Polygon(PEG_SECTIONS[section])
+    under_pad = outline.intersects(pad) or outline.intersects(scale(pad, yfact=-1, origin=(0, 0)))
+    if under_pad:
+        height = max(height, PEG_HEIGHT + PAD_HEIGHT / 2 + SHOULDER_CLEARANCE)
+    return height
 
 
 def _peg_inertia(section: str, handle: str) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
@@ -337,9 +386,9 @@ def _peg_inertia(section: str, handle: str) -> tuple[float, np.ndarray, np.ndarr
         body.add_freejoint()
         for k, piece in enumerate(peg_pieces(section)):
             mesh = spec.add_mesh(name=f"m{k}", uservert=prism(piece, 0, PEG_HEIGHT).ravel().tolist())
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh.name, density=1000)
+            body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh.name, density=PEG_DENSITY)
         mesh = spec.add_mesh(name="handle", uservert=handle_prism(handle).ravel().tolist())
-        body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh.name, density=1000)
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh.name, density=PEG_DENSITY)
         model = spec.compile()
         b = model.body("peg").id
         _INERTIA_CACHE[key] = (

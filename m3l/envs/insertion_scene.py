@@ -41,6 +41,8 @@ PEG_COMPILE_INERTIA = (1.0480e-4, 1.0127e-4, 5.259e-5)  # kg m^2, principal
 PAD_WIDTH, PAD_HEIGHT = 0.022, 0.0375  # the fingertip face of the 2F-85, as the release's pads
 PAD_HALF_THICKNESS = 0.003175
 BASE_KP = 100.0  # position servo gain of the base slides (N/m), as the release
+FINGER_GAIN = 0.31372549  # the release's finger actuator: 80 / 255, on ctrl in [0, 255]
+FINGER_FORCE_RANGE = (-5.0, 80.0)
 SENSOR_STANDOFF = 0.04  # the touch site sits 4 cm behind the pad face, looking at it
 BASE_HEIGHT = 0.3
 # tactile channel order: right finger first (docs/fidelity.md#observations)
@@ -58,9 +60,15 @@ LINKAGE = {
 LINKAGE_SOLIMP = (0.9999, 0.9999, 0.001, 0.5, 2.0)  # near-rigid linkage: see _couple_linkage
 HANDLE_SIDES = 32  # polygon of the cylindrical handles: 0.08 mm from a true circle, cheaper than 96
 
-PEG_RGBA = [0.95, 0.75, 0.1, 1.0]
-HANDLE_RGBA = [0.2, 0.45, 0.8, 1.0]
+PEG_RGBA = HANDLE_RGBA = [0.95, 0.75, 0.1, 1.0]  # peg and handle yellow, as the release's
 WALL_RGBA = [0.55, 0.55, 0.6, 1.0]
+
+# Rendering (docs/fidelity.md#rendering): "release" is the release's scene; "fast" drops its
+# shadow, reflection and multisampling passes and keeps everything else.
+LOOKS = ("release", "fast")
+RELEASE_OFFSAMPLES = 4  # MuJoCo's default, which the release kept
+CAMERA0_POS = (-0.119, -0.187, 0.274)  # the release's camera 0, the one M3L trained with
+CAMERA0_XYAXES = (0.853, -0.522, 0.0, 0.353, 0.577, 0.737)
 
 
 @dataclass(frozen=True)
@@ -196,17 +204,30 @@ def _add_base(spec: mujoco.MjSpec, gripper: mujoco.MjSpec, ranges: np.ndarray) -
             gainprm=[BASE_KP] + [0] * 9, biasprm=[0, -BASE_KP, 0] + [0] * 7,
             biastype=mujoco.mjtBias.mjBIAS_AFFINE, ctrlrange=[lo, hi], ctrllimited=True,
         )
-    # Fixed gripping command: a stiff position servo on the driver, clamped in force so the
-    # grip is firm but the taxels do not saturate.
-    spec.add_actuator(
-        name="act_fingers", target="right_outer_knuckle_joint", trntype=mujoco.mjtTrn.mjTRN_JOINT,
-        gainprm=[5.0] + [0] * 9, biasprm=[0, -5.0, 0] + [0] * 7,
-        biastype=mujoco.mjtBias.mjBIAS_AFFINE, ctrlrange=[0, 0.8], ctrllimited=True,
-        forcerange=[-0.6, 0.6], forcelimited=True,
-    )
+    _add_finger_drive(spec)
     for body in spec.bodies:
         if body.name not in ("world",):
             body.gravcomp = 1.0
+
+
+def _add_finger_drive(spec: mujoco.MjSpec) -> None:
+    """The release's finger drive, verbatim: a tendon "split" averaging the two driver joints and
+    a general actuator on it, force = FINGER_GAIN ctrl - 100 length - 10 velocity, clamped.
+
+    robosuite's 2F-85 meshes have the Menagerie model's linkage (within 0.3 mm of pad travel per
+    0.1 rad over the handles' widths), so the same law is the same grip: at the fixed command the
+    drive's set point is a closed hand, and the force on a handle grows by ~15 N per mm of pad
+    opening (docs/fidelity.md#insertion). A driver torque of 1 gives ~8.9 N at each pad.
+    """
+    split = spec.add_tendon(name="split")
+    for joint in (DRIVER_JOINT, "finger_joint"):  # right, left outer knuckle
+        split.wrap_joint(joint, 0.5)
+    spec.add_actuator(
+        name="act_fingers", target="split", trntype=mujoco.mjtTrn.mjTRN_TENDON,
+        gainprm=[FINGER_GAIN] + [0] * 9, biasprm=[0, -100.0, -10.0] + [0] * 7,
+        biastype=mujoco.mjtBias.mjBIAS_AFFINE, ctrlrange=[0, 255], ctrllimited=True,
+        forcerange=list(FINGER_FORCE_RANGE), forcelimited=True,
+    )
 
 
 def _add_objects(spec: mujoco.MjSpec) -> None:
@@ -271,25 +292,44 @@ def handle_prism(name: str) -> np.ndarray:
     return prism(section, PEG_HEIGHT, PEG_HEIGHT + HANDLE_HEIGHT)
 
 
-def _add_stage(spec: mujoco.MjSpec) -> None:
+def _add_stage(spec: mujoco.MjSpec, look: str) -> None:
+    """Floor, lights, headlight and cameras: the release's scene, or its cheaper ``fast`` look.
+
+    ``fast`` keeps every position, colour and camera, and drops what a software rasteriser pays
+    most for: the shadow pass, the floor's reflection pass and multisampling
+    (docs/fidelity.md#rendering has the measured cost and pixel difference of each).
+    """
+    faithful = look == "release"
+    spec.add_texture(
+        name="floor_checker", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+        mark=mujoco.mjtMark.mjMARK_EDGE, rgb1=[0.2, 0.3, 0.4], rgb2=[0.1, 0.2, 0.3], markrgb=[0.8, 0.8, 0.8],
+        width=300, height=300,
+    )
+    spec.add_texture(
+        name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        rgb1=[0.3, 0.5, 0.7], rgb2=[0.0, 0.0, 0.0], width=512, height=3072,
+    )
+    floor = spec.add_material(name="floor", texrepeat=[5, 5], texuniform=True, reflectance=0.2 if faithful else 0.0)
+    floor.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor_checker"
     spec.worldbody.add_geom(
-        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2.0, 2.0, 0.05], rgba=[0.42, 0.45, 0.5, 1],
+        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2.0, 2.0, 0.05], material="floor",
         group=GROUP_VISIBLE, contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY,
     )
-    # One directional light without shadows: llvmpipe's shadow passes multiplied the release's frame
-    # time (docs/fidelity.md#rendering). Image statistics depend on this choice.
+    # The release's two lights: a spot above the scene that casts the shadows, and a directional
+    # fill light from the camera's side.
+    spec.worldbody.add_light(name="top", pos=[0, 0, 1.0], dir=[0, 0, -1], castshadow=faithful)
     spec.worldbody.add_light(
-        name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[0, -0.2, 1.0],
-        dir=[0, 0.2, -0.8], castshadow=False, diffuse=[0.6, 0.6, 0.6],
+        name="fill", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[0, -0.2, 1.0], dir=[0, 0.2, -0.8],
+        castshadow=False,
     )
+    spec.visual.headlight.diffuse = [0.6, 0.6, 0.6]
+    spec.visual.headlight.ambient = [0.3, 0.3, 0.3]
+    spec.visual.rgba.haze = [0.15, 0.25, 0.35, 1.0]
     spec.visual.global_.offwidth = spec.visual.global_.offheight = 1024  # high-res figures
-    # No multisampling: on llvmpipe 4x MSAA costs a multiple of the frame time (README, Benchmarks)
-    # for slightly softer edges. This changes the image statistics against the release.
-    spec.visual.quality.offsamples = 0
-    spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
-    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
-    # The policy's camera: oblique, framing the gripper's start box and the holes' region.
-    # (The release's camera 0 sat closer and cut the gripper off in our scene.)
+    spec.visual.quality.offsamples = RELEASE_OFFSAMPLES if faithful else 0
+    # The policy's camera is the release's camera 0 (the first, so the default of a bare renderer
+    # too). Ours from before, wider and further back, stays by name, with a figure overview.
+    spec.worldbody.add_camera(name="close_oblique", fovy=45, pos=list(CAMERA0_POS), xyaxes=list(CAMERA0_XYAXES))
     spec.worldbody.add_camera(name="oblique", fovy=50, **look_at([-0.19, -0.34, 0.38], [0.01, 0.0, 0.06]))
     spec.worldbody.add_camera(name="overview", fovy=40, **look_at([-0.30, -0.42, 0.40], [0.02, 0.02, 0.07]))
 
@@ -304,7 +344,9 @@ def look_at(eye: list[float], target: list[float]) -> dict[str, list[float]]:
     return {"pos": eye_.tolist(), "xyaxes": [*right, *up]}
 
 
-def build_spec(pad_resolution: int, action_ranges: np.ndarray) -> mujoco.MjSpec:
+def build_spec(pad_resolution: int, action_ranges: np.ndarray, look: str = "release") -> mujoco.MjSpec:
+    if look not in LOOKS:
+        raise ValueError(f"look={look!r} is not valid; choose one of {list(LOOKS)}")
     spec = mujoco.MjSpec()
     spec.modelname = "m3l_insertion"
     spec.option.timestep = 0.002
@@ -326,7 +368,7 @@ def build_spec(pad_resolution: int, action_ranges: np.ndarray) -> mujoco.MjSpec:
         # the action range keeps the pads >= 3 cm above the floor, so that pair is excluded.
         spec.add_exclude(bodyname1="world", bodyname2=f"{side}_pad")
     _add_objects(spec)
-    _add_stage(spec)
+    _add_stage(spec, look)
     return spec
 
 

@@ -1,0 +1,146 @@
+"""Insertion measured against the authors' release at one reference state (docs/fidelity.md#insertion).
+
+The reference state: the square peg with a handle, the hole at (0.03, 0.02), the gripper's start at
+(-0.05, 0.04), 32x32 pads, right after reset. The release's numbers below were measured by running
+its own env (its XML, MuJoCo 3.1.6) at that state after its scripted grasp; each tolerance says
+where ours stands and why it is as wide as it is.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from m3l.envs.insertion import InsertionEnv, grasp_height
+from m3l.envs.insertion_scene import FINGERS
+
+PLACEMENT = {"hole": (0.03, 0.02), "start": (-0.05, 0.04)}
+HANDLES = ("square30", "round17", "round22")
+# Release, per handle: normal force on each pad (N), the finger actuator's force, and the pads'
+# centre above the peg's bottom after its scripted grasp (m).
+RELEASE_PAD_FORCE = {"square30": 73.0, "round17": 106.0, "round22": 186.0}
+RELEASE_ACTUATOR_FORCE = {"square30": 8.1, "round17": 11.8, "round22": 20.5}
+RELEASE_GRASP_HEIGHT = {"square30": 0.0463, "round17": 0.0483, "round22": 0.0531}
+FORCE_TOLERANCE = 0.20  # the issue's bound; ours: -6% / -2% / +3%
+# Release, square handle, right pad, raw touch_grid normal channel (N per taxel).
+RELEASE_RAW_MEAN, RELEASE_RAW_MAX, RELEASE_ACTIVE = 0.0706, 0.300, 0.780
+RELEASE_PEG_MASS = 0.108  # kg, square peg + square handle
+# Release image at that state, one 64x64 frame, 0-255.
+RELEASE_IMAGE_MEAN, RELEASE_IMAGE_STD = 119.0, 56.0
+
+
+@pytest.fixture(scope="module")
+def env():
+    env = InsertionEnv(state_type="vision_and_touch", pad_resolution=32, pegs=["square"])
+    yield env
+    env.close()
+
+
+def reference_reset(env: InsertionEnv, handle: str) -> dict:
+    obs, _ = env.reset(seed=0, options={"peg": f"square/{handle}", **PLACEMENT})
+    return obs
+
+
+def contact_normal_force(env: InsertionEnv, body: int) -> float:
+    """Summed normal force of every contact of ``body`` (N), from MuJoCo's contact solver."""
+    total, wrench = 0.0, np.zeros(6)
+    for i in range(env.data.ncon):
+        contact = env.data.contact[i]
+        if body in (env.model.geom_bodyid[contact.geom1], env.model.geom_bodyid[contact.geom2]):
+            mujoco.mj_contactForce(env.model, env.data, i, wrench)
+            total += wrench[0]
+    return total
+
+
+def raw_normal(env: InsertionEnv, side: str) -> np.ndarray:
+    """The raw (not symlogged) normal channel of one pad's touch_grid, N per taxel."""
+    normal_rows = {"right": 2, "left": 5}  # the reader's (shear x, shear y, normal) per pad
+    return env.data.sensordata[env.tactile_reader.index[normal_rows[side]]]
+
+
+@pytest.mark.parametrize("handle", HANDLES)
+def test_pad_force_is_the_releases(env, handle):
+    """The release's finger drive on our gripper gives the release's grip on every handle."""
+    reference_reset(env, handle)
+    actuator = float(env.data.actuator("act_fingers").force[0])
+    forces = [contact_normal_force(env, body) for body in env.ids.pad_bodies]
+    print(f"{handle}: actuator {actuator:.2f} (release {RELEASE_ACTUATOR_FORCE[handle]}), "
+          f"pads {forces[0]:.1f} / {forces[1]:.1f} N (release {RELEASE_PAD_FORCE[handle]})")
+    assert actuator == pytest.approx(RELEASE_ACTUATOR_FORCE[handle], rel=FORCE_TOLERANCE)
+    for side, force in zip(FINGERS, forces):
+        assert force == pytest.approx(RELEASE_PAD_FORCE[handle], rel=FORCE_TOLERANCE), side
+        # touch_grid sums the contact forces into its bins, so nothing falls outside its view.
+        assert raw_normal(env, side).sum() == pytest.approx(force, rel=0.02), side
+
+
+@pytest.mark.parametrize("handle", HANDLES)
+def test_grasp_height_is_the_releases(env, handle):
+    reference_reset(env, handle)
+    pads = np.mean([env.data.xpos[b] for b in env.ids.pad_bodies], axis=0)
+    height = pads[2] - env.peg_position[2]
+    assert grasp_height(f"square/{handle}") == RELEASE_GRASP_HEIGHT[handle]
+    # The grip settles within 0.2 mm of where the grasp placed it (the release's numbers are mm).
+    assert height == pytest.approx(RELEASE_GRASP_HEIGHT[handle], abs=2e-4)
+
+
+def test_taxels_and_mass_at_the_reference_state(env):
+    """Raw normal per taxel and the active fraction on the square handle, both pads.
+
+    Mean: ours -5% (0.0673), the same total force over the same taxels. Peak and active
+    fraction differ by design: our pads lie flat on the handle (the linkage is closed rigidly,
+    docs/fidelity.md#insertion), so the load spreads over the whole 32.5 mm of pad that the peg and
+    handle cover (87% of the taxels, peak 0.15 N); the release's pads press less of their face
+    harder (78%, peak 0.30 N). The bounds hold ours to that picture: peak 0.4-1.5x the
+    release's, active within 0.1 of it.
+    """
+    reference_reset(env, "square30")
+    assert env.model.body_mass[env.ids.peg_body] == pytest.approx(RELEASE_PEG_MASS, rel=0.01)
+    for side in FINGERS:
+        raw = raw_normal(env, side)
+        active = float(np.mean(raw > 0))
+        print(f"{side}: raw mean {raw.mean():.4f} max {raw.max():.3f} active {active:.3f}")
+        assert raw.mean() == pytest.approx(RELEASE_RAW_MEAN, rel=0.20), side
+        assert 0.4 * RELEASE_RAW_MAX <= raw.max() <= 1.5 * RELEASE_RAW_MAX, side
+        assert active == pytest.approx(RELEASE_ACTIVE, abs=0.10), side
+
+
+def test_image_statistics_at_the_reference_state(env):
+    """The release's camera 0 and scene: mean and spread of one frame within 20% of the release's.
+
+    Ours is darker (mean 99, std 48: -17% / -14%): every floor tone is 1.22x dimmer than the
+    release's in all three channels, with the same ratio between the checker's two tones, so the
+    texture is the same and some lighting term of the release's is not in our reference.
+    """
+    image = reference_reset(env, "square30")["image"].astype(float)
+    print(f"image mean {image.mean():.1f} std {image.std():.1f}")
+    assert image.mean() == pytest.approx(RELEASE_IMAGE_MEAN, rel=0.20)
+    assert image.std() == pytest.approx(RELEASE_IMAGE_STD, rel=0.20)
+
+
+def test_fast_look_is_the_same_picture_without_the_costly_passes():
+    """``look="fast"``: same camera and scene, no shadow, reflection or multisampling."""
+    frames = {}
+    for look in ("release", "fast"):
+        env = InsertionEnv(state_type="vision", pad_resolution=4, pegs=["square"], look=look)
+        frames[look] = reference_reset(env, "square30")["image"].astype(int)
+        env.close()
+    # Peg and handle: yellow by hue, not brightness (the fast frame is darker everywhere). The
+    # masks agree to IoU 0.83; the rest is the peg's own shading, which the shadow pass changes.
+    yellow = {look: f[..., 0] > 2 * f[..., 2] + 20 for look, f in frames.items()}
+    overlap = np.sum(yellow["release"] & yellow["fast"]) / np.sum(yellow["release"] | yellow["fast"])
+    assert yellow["release"].sum() > 60, "the peg and its handle must show in camera 0's frame"
+    assert overlap > 0.75, f"the peg sits elsewhere in the fast frame (IoU {overlap:.2f})"
+    # MuJoCo lights the scene brighter in its shadow pass than without one (mean 99 vs 71)
+    assert frames["fast"].mean() < frames["release"].mean() - 10, "the fast look has no shadow pass"
+    with pytest.raises(ValueError, match=r"look='pretty' is not valid; choose one of \['release', 'fast'\]"):
+        InsertionEnv(state_type="vision", pad_resolution=4, look="pretty")
+
+
+def test_other_cameras_stay_available_by_name(env):
+    reference_reset(env, "square30")
+    assert env.camera == "close_oblique"
+    for camera in ("oblique", "overview"):
+        assert env.render_image(64, camera=camera).std() > 5, camera
+    with pytest.raises(ValueError, match="camera='top' is not valid"):
+        InsertionEnv(state_type="vision", pad_resolution=4, camera="top")
