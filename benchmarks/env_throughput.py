@@ -28,14 +28,17 @@ TARGET = {"touch": 2.0, "vision_and_touch": 5.0, "reset_s": 0.3}
 
 
 def bench_insertion(steps: int, resets: int) -> None:
+    """Every pad size x (touch, vision + touch in each look): the faithful look's cost is the ratio
+    of its row to the ``fast`` row (docs/fidelity.md#rendering)."""
     from m3l.envs.insertion import _GRASP_CACHE, CONDITION_PEGS, InsertionEnv
 
     print(machine_line())
-    print(f"{'pads':>5} {'state_type':>17} {'steps/s':>8} {'x release':>9} {'target':>7} "
+    print(f"{'pads':>5} {'state_type':>17} {'look':>8} {'steps/s':>8} {'x release':>9} {'target':>7} "
           f"{'reset cold s':>12} {'reset warm ms':>13}")
+    rows = [("touch", "release"), ("vision_and_touch", "release"), ("vision_and_touch", "fast")]
     for pads in (32, 8):
-        for state_type in ("touch", "vision_and_touch"):
-            env = InsertionEnv(state_type=state_type, pad_resolution=pads)
+        for state_type, look in rows:
+            env = InsertionEnv(state_type=state_type, pad_resolution=pads, look=look)
             _GRASP_CACHE.clear()
             t = time.perf_counter()
             for k, peg in enumerate(CONDITION_PEGS["train"]):  # first visit of every peg
@@ -51,10 +54,13 @@ def bench_insertion(steps: int, resets: int) -> None:
             env.close()
             ratio = rate / RELEASE[state_type]
             goal = f">={TARGET[state_type]:.0f}x" if pads == 32 else "-"
-            print(f"{pads:>5} {state_type:>17} {rate:8.1f} {ratio:8.1f}x {goal:>7} {cold:12.3f} {warm * 1e3:13.2f}")
+            look = look if state_type != "touch" else "-"
+            print(f"{pads:>5} {state_type:>17} {look:>8} {rate:8.1f} {ratio:8.1f}x {goal:>7} {cold:12.3f} "
+                  f"{warm * 1e3:13.2f}", flush=True)
     print(f"release reset: {RELEASE['reset_s']}-3.3 s (model rebuilt + 360 scripted grasp steps); "
           f"target <= {TARGET['reset_s']} s. 'cold' = first reset of a peg (grasp simulated once "
-          f"and cached), 'warm' = every later reset.")
+          f"and cached), 'warm' = every later reset. look 'release' (the default) renders the "
+          f"release's shadows, reflection and multisampling; 'fast' leaves them out.")
 
 
 def bench_render(frames: int) -> None:
