@@ -63,6 +63,40 @@ def bench_insertion(steps: int, resets: int) -> None:
           f"release's shadows, reflection and multisampling; 'fast' leaves them out.")
 
 
+def bench_profile(steps: int) -> None:
+    """Where an insertion step goes, per look at 32x32 pads: physics (mj_step, the touch sensors
+    included), the tactile read-out and the frame; inside physics, MuJoCo's own timer of the
+    narrow-phase collision. On a GPU node the frame moves to the GPU; physics is what stays."""
+    import mujoco
+
+    from m3l.envs.insertion import ACTION_RANGES, SUBSTEPS, InsertionEnv
+
+    print(machine_line())
+    print(f"{'look':>8} {'physics ms':>10} {'of it narrow phase':>18} {'tactile ms':>10} {'render ms':>9} {'steps/s':>8}")
+    lo, hi = ACTION_RANGES[:, 0], ACTION_RANGES[:, 1]
+    for look in ("release", "fast"):
+        env = InsertionEnv(pad_resolution=32, look=look)
+        env.reset(seed=0)
+        m, d, rng = env.model, env.data, np.random.default_rng(0)
+        seconds = np.zeros(3)
+        for timer in d.timer:
+            timer.duration, timer.number = 0.0, 0
+        for _ in range(steps):  # the env's step taken apart (random actions, no resets)
+            t0 = time.perf_counter()
+            d.ctrl[:3] = lo + (rng.uniform(-1, 1, 3) + 1) / 2 * (hi - lo)
+            mujoco.mj_step(m, d, nstep=SUBSTEPS)
+            t1 = time.perf_counter()
+            env.tactile_reader.read(d)
+            t2 = time.perf_counter()
+            env.render_image()
+            seconds += [t1 - t0, t2 - t1, time.perf_counter() - t2]
+        narrow = d.timer[int(mujoco.mjtTimer.mjTIMER_COL_NARROW)].duration / steps  # s per env step
+        env.close()
+        physics, tactile, render = seconds / steps * 1e3
+        print(f"{look:>8} {physics:10.2f} {narrow * 1e3:18.2f} {tactile:10.2f} {render:9.2f} "
+              f"{steps / seconds.sum():8.1f}", flush=True)
+
+
 def bench_render(frames: int) -> None:
     """64x64 insertion frames with the pads pressed: mujoco.Renderer against CameraRenderer, in turns."""
     import mujoco
@@ -100,11 +134,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--resets", type=int, default=50)
     parser.add_argument("--frames", type=int, default=100)
+    parser.add_argument("--profile-steps", type=int, default=60)
     args = parser.parse_args(argv)
     for task in args.task:
         print(f"\n== {task} ==", flush=True)
         if task == "insertion":
             bench_insertion(args.steps, args.resets)
+            print("\n== insertion step profile, 32x32 pads (same run) ==", flush=True)
+            bench_profile(args.profile_steps)
             print("\n== insertion camera frames: stock renderer vs CameraRenderer (same run) ==", flush=True)
             bench_render(args.frames)
         else:
