@@ -304,6 +304,20 @@ def test_bad_placement_names_the_option(kwargs, message):
         InsertionEnv(state_type="touch", pad_resolution=4, **kwargs)
 
 
+def test_reset_options_place_the_hole_and_the_start():
+    env = InsertionEnv(state_type="touch", pad_resolution=4, pegs=["square/square30"])
+    _, drawn = env.reset(seed=3)
+    _, info = env.reset(seed=3, options={"hole": (0.03, 0.02), "start": (-0.05, 0.04)})
+    np.testing.assert_allclose(info["target_pos"], [0.03, 0.02, 0.0])
+    np.testing.assert_allclose(info["gripper_pos"][:2], [-0.05, 0.04], atol=1e-4)
+    _, hole_only = env.reset(seed=3, options={"hole": (0.0, 0.0)})
+    np.testing.assert_allclose(hole_only["gripper_pos"], drawn["gripper_pos"])  # the start's draw is kept
+    with pytest.raises(ValueError, match=r"reset option start=\(0.5, 0.0\) must be \(x, y\) in metres"):
+        env.reset(seed=0, options={"start": (0.5, 0.0)})
+    with pytest.raises(ValueError, match="reset option hole=0.03 must be"):
+        env.reset(seed=0, options={"hole": 0.03})
+
+
 def test_placement_options_come_from_the_spec():
     from m3l.envs.factory import env_kwargs
     from m3l.spec.load import parse_spec
