@@ -73,9 +73,8 @@ SUCCESS_REWARD = 1000.0
 START_RANGE = 0.1  # gripper start x, y ~ U[-0.1, 0.1] (the release)
 # hole x, y ~ U[0, 0.05): one-sided, as the release (docs/fidelity.md#insertion)
 HOLE_OFFSET_RANGE = (0.0, 0.05)
-# Pad centre above the peg bottom after the release's scripted grasp, per handle: its fingers
-# close at a fixed base height and the 2F-85's pads ride an arc, so the wider the handle, the
-# higher the pads (docs/fidelity.md#insertion).
+# Pad centre above the peg bottom after the release's scripted grasp, per handle: its pads ride
+# an arc as they close, so the wider the handle, the higher they sit (docs/fidelity.md#insertion).
 GRASP_HEIGHTS = {"square30": 0.0463, "round17": 0.0483, "round22": 0.0531}
 SHOULDER_CLEARANCE = 5e-4  # pad bottom above a peg section that is wider than its handle
 PEG_DENSITY = 2000.0  # kg/m^3: the release's pegs carry mass twice (visual and collision geoms)
@@ -351,9 +350,10 @@ def _handle_half_width(peg: str) -> float:
 def grasp_height(peg: str) -> float:
     """Height of the pads' centre above the peg's bottom in the settled grasp of ``peg``.
 
-    The release's height for the handle, unless the section reaches under a pad (the triangle's
-    apex, the vertical, the rhombus and the V across the fingers): there the release's closing
-    pads came down on the section's top face, so ours start just above it. A flat handle's face
+    The release's height for the handle (measured on the square peg), unless the section reaches
+    under a pad (the triangle's apex, the vertical, the rhombus and the V across the fingers):
+    there pads at that height would sit inside the section, and the release's closing pads must
+    have stopped on its top face (our reading), so ours start just above it. A flat handle's face
     may be flush with the section's (the square peg under the square handle: one grip face); a
     round handle touches the pad on one line, so a section reaching that line already counts.
     """
