@@ -28,14 +28,17 @@ TARGET = {"touch": 2.0, "vision_and_touch": 5.0, "reset_s": 0.3}
 
 
 def bench_insertion(steps: int, resets: int) -> None:
+    """Every pad size x (touch, vision + touch in each look): the faithful look's cost is the ratio
+    of its row to the ``fast`` row (docs/fidelity.md#rendering)."""
     from m3l.envs.insertion import _GRASP_CACHE, CONDITION_PEGS, InsertionEnv
 
     print(machine_line())
-    print(f"{'pads':>5} {'state_type':>17} {'steps/s':>8} {'x release':>9} {'target':>7} "
+    print(f"{'pads':>5} {'state_type':>17} {'look':>8} {'steps/s':>8} {'x release':>9} {'target':>7} "
           f"{'reset cold s':>12} {'reset warm ms':>13}")
+    rows = [("touch", "release"), ("vision_and_touch", "release"), ("vision_and_touch", "fast")]
     for pads in (32, 8):
-        for state_type in ("touch", "vision_and_touch"):
-            env = InsertionEnv(state_type=state_type, pad_resolution=pads)
+        for state_type, look in rows:
+            env = InsertionEnv(state_type=state_type, pad_resolution=pads, look=look)
             _GRASP_CACHE.clear()
             t = time.perf_counter()
             for k, peg in enumerate(CONDITION_PEGS["train"]):  # first visit of every peg
@@ -51,10 +54,47 @@ def bench_insertion(steps: int, resets: int) -> None:
             env.close()
             ratio = rate / RELEASE[state_type]
             goal = f">={TARGET[state_type]:.0f}x" if pads == 32 else "-"
-            print(f"{pads:>5} {state_type:>17} {rate:8.1f} {ratio:8.1f}x {goal:>7} {cold:12.3f} {warm * 1e3:13.2f}")
+            look = look if state_type != "touch" else "-"
+            print(f"{pads:>5} {state_type:>17} {look:>8} {rate:8.1f} {ratio:8.1f}x {goal:>7} {cold:12.3f} "
+                  f"{warm * 1e3:13.2f}", flush=True)
     print(f"release reset: {RELEASE['reset_s']}-3.3 s (model rebuilt + 360 scripted grasp steps); "
           f"target <= {TARGET['reset_s']} s. 'cold' = first reset of a peg (grasp simulated once "
-          f"and cached), 'warm' = every later reset.")
+          f"and cached), 'warm' = every later reset. look 'release' (the default) renders the "
+          f"release's shadows, reflection and multisampling; 'fast' leaves them out.")
+
+
+def bench_profile(steps: int) -> None:
+    """Where an insertion step goes, per look at 32x32 pads: physics (mj_step, the touch sensors
+    included), the tactile read-out and the frame; inside physics, MuJoCo's own timer of the
+    narrow-phase collision. On a GPU node the frame moves to the GPU; physics is what stays."""
+    import mujoco
+
+    from m3l.envs.insertion import ACTION_RANGES, SUBSTEPS, InsertionEnv
+
+    print(machine_line())
+    print(f"{'look':>8} {'physics ms':>10} {'of it narrow phase':>18} {'tactile ms':>10} {'render ms':>9} {'steps/s':>8}")
+    lo, hi = ACTION_RANGES[:, 0], ACTION_RANGES[:, 1]
+    for look in ("release", "fast"):
+        env = InsertionEnv(pad_resolution=32, look=look)
+        env.reset(seed=0)
+        m, d, rng = env.model, env.data, np.random.default_rng(0)
+        seconds = np.zeros(3)
+        for timer in d.timer:
+            timer.duration, timer.number = 0.0, 0
+        for _ in range(steps):  # the env's step taken apart (random actions, no resets)
+            t0 = time.perf_counter()
+            d.ctrl[:3] = lo + (rng.uniform(-1, 1, 3) + 1) / 2 * (hi - lo)
+            mujoco.mj_step(m, d, nstep=SUBSTEPS)
+            t1 = time.perf_counter()
+            env.tactile_reader.read(d)
+            t2 = time.perf_counter()
+            env.render_image()
+            seconds += [t1 - t0, t2 - t1, time.perf_counter() - t2]
+        narrow = d.timer[int(mujoco.mjtTimer.mjTIMER_COL_NARROW)].duration / steps  # s per env step
+        env.close()
+        physics, tactile, render = seconds / steps * 1e3
+        print(f"{look:>8} {physics:10.2f} {narrow * 1e3:18.2f} {tactile:10.2f} {render:9.2f} "
+              f"{steps / seconds.sum():8.1f}", flush=True)
 
 
 def bench_render(frames: int) -> None:
@@ -94,11 +134,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--resets", type=int, default=50)
     parser.add_argument("--frames", type=int, default=100)
+    parser.add_argument("--profile-steps", type=int, default=60)
     args = parser.parse_args(argv)
     for task in args.task:
         print(f"\n== {task} ==", flush=True)
         if task == "insertion":
             bench_insertion(args.steps, args.resets)
+            print("\n== insertion step profile, 32x32 pads (same run) ==", flush=True)
+            bench_profile(args.profile_steps)
             print("\n== insertion camera frames: stock renderer vs CameraRenderer (same run) ==", flush=True)
             bench_render(args.frames)
         else:

@@ -253,7 +253,11 @@ def test_golden_physics_after_reset():
 # jointless child body, so its collision tree is no longer stale after the inertia of the
 # selected peg is set (contacts with the pads, walls and floor were being dropped): tactile sum
 # 8.64 -> 8.68, the peg hangs 0.17 mm lower and 0.7 mm further along x after 10 steps.
-GOLDEN = {"ncon": 28, "tactile_sum": 8.682216, "peg_pos": [-0.07808830, -0.08147707, 0.11575301]}
+# Changed deliberately a third time (docs/fidelity.md#insertion): the release's finger drive (104 N a
+# pad on this handle instead of 5.4 N), its peg mass (x2) and its grasp height (48.3 mm instead of
+# 49.7 mm): the pads press deeper, so ncon 28 -> 56 and the symlog sum 8.68 -> 79.4; the heavier
+# peg hangs 4.7 mm lower on the base servo.
+GOLDEN = {"ncon": 56, "tactile_sum": 79.377411, "peg_pos": [-0.07815357, -0.08212062, 0.11109892]}
 
 
 def test_every_peg_name_resolves():
@@ -298,6 +302,20 @@ def test_placement_options_move_the_hole_and_the_start():
 def test_bad_placement_names_the_option(kwargs, message):
     with pytest.raises(ValueError, match=message):
         InsertionEnv(state_type="touch", pad_resolution=4, **kwargs)
+
+
+def test_reset_options_place_the_hole_and_the_start():
+    env = InsertionEnv(state_type="touch", pad_resolution=4, pegs=["square/square30"])
+    _, drawn = env.reset(seed=3)
+    _, info = env.reset(seed=3, options={"hole": (0.03, 0.02), "start": (-0.05, 0.04)})
+    np.testing.assert_allclose(info["target_pos"], [0.03, 0.02, 0.0])
+    np.testing.assert_allclose(info["gripper_pos"][:2], [-0.05, 0.04], atol=1e-4)
+    _, hole_only = env.reset(seed=3, options={"hole": (0.0, 0.0)})
+    np.testing.assert_allclose(hole_only["gripper_pos"], drawn["gripper_pos"])  # the start's draw is kept
+    with pytest.raises(ValueError, match=r"reset option start=\(0.5, 0.0\) must be \(x, y\) in metres"):
+        env.reset(seed=0, options={"start": (0.5, 0.0)})
+    with pytest.raises(ValueError, match="reset option hole=0.03 must be"):
+        env.reset(seed=0, options={"hole": 0.03})
 
 
 def test_placement_options_come_from_the_spec():
