@@ -144,7 +144,12 @@ MAE_MODEL = {"dim": 32, "depth": 1, "heads": 2, "mlp_dim": 64}
 MAE_DECODER = {"decoder_dim": 64, "decoder_depth": 1, "decoder_heads": 2, "decoder_mlp_dim": 128}
 MAE_STEPS, MAE_BATCH, MAE_LR = 600, 32, 2e-3
 MAE_MASK_RATIO, MAE_REC_LOSS = 0.95, "all"
-MIN_ERROR_FALL = 20.0  # untrained error / trained error, both modalities
+# untrained error / trained error. Pixels: 12x since the scene became the release's (camera 0,
+# its lights and floor): the per-patch-mean predictor itself sits only 18x below the untrained
+# error there (0.0232 vs 0.426), so 20x would ask the MAE to beat that mean by 10%, which even a
+# 5-nearest-neighbour predictor barely does on 1,000 frames; the trained MAE measured 15x (0.0282,
+# 1.21x the mean). MAX_PIXEL_RATIO, against the mean, is the bound that says it learned.
+MIN_ERROR_FALL = {"pixels": 12.0, "taxels": 20.0}
 MAX_PIXEL_RATIO = 1.3  # trained pixel error / per-patch-mean error
 
 
@@ -223,7 +228,7 @@ def test_mae_learns_to_reconstruct_held_out_masked_patches():
         for m in after
     )
     for modality in after:
-        assert before[modality][0] >= MIN_ERROR_FALL * after[modality][0], (
+        assert before[modality][0] >= MIN_ERROR_FALL[modality] * after[modality][0], (
             f"after {MAE_STEPS} Adam steps ({time.time() - start:.0f} s) the MAE's held-out {modality} error "
-            f"fell less than {MIN_ERROR_FALL:.0f}x: {report}")
+            f"fell less than {MIN_ERROR_FALL[modality]:.0f}x: {report}")
     assert ratios["pixels"] <= MAX_PIXEL_RATIO, f"pixels are not within {MAX_PIXEL_RATIO}x of the per-patch mean: {report}"
