@@ -36,11 +36,12 @@ train:
   checkpoint_every: 1.0e5     # the release's CheckpointCallback spacing
 
 env:
-  pad_resolution: 32          # 32x32 pad collision grids (the paper's); insertion and door
+  pad_resolution: 32          # 32x32 pad collision grids (the paper's, insertion's release); door: 31 below
 
 task_overrides:
   door:
     train: {rollout: 4800}                           # Table 1: N_PPO = 4800 for door
+    env: {pad_resolution: 31}                        # the release's door pads: 31 x 31 boxes
   hand:
     train: {update: separate, rep_steps: 16}         # Table 1: n = 16 representation steps (hand)
 

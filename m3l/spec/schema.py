@@ -147,7 +147,8 @@ class ModelConfig(Strict):
 
 
 class EnvConfig(Strict):
-    pad_resolution: Literal[8, 32] | None = Field(None, description="None: the env's default (32)")
+    pad_resolution: Literal[8, 31, 32] | None = Field(
+        None, description="None: the env's default (insertion 32, door 31: the release's pads)")
     max_episode_steps: PosInt | None = None
     vec_env: Literal["subproc", "dummy"] = "subproc"
     start_method: Literal["fork", "forkserver", "spawn"] | None = None
