@@ -22,7 +22,7 @@ import json
 import math
 import os
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -166,3 +166,20 @@ def fault_exit(err: BaseException) -> int | None:
         return None
     print(f"error: {failed}", file=sys.stderr)
     return EXIT_WRITE
+
+
+def command(run: Callable[[list[str] | None], int]) -> Callable[[list[str] | None], int]:
+    """A command's ``main``: ``run(argv)``, where a damaged file or a refused write ends it with
+    :func:`fault_exit`'s one line and exit code instead of a traceback; any other error propagates."""
+
+    def main(argv: list[str] | None = None) -> int:
+        try:
+            return run(argv)
+        except (OSError, ValueError) as err:
+            code = fault_exit(err)
+            if code is None:
+                raise
+            return code
+
+    main.__doc__ = run.__doc__
+    return main

@@ -41,7 +41,7 @@ from m3l.evaluation.evaluate import (
     EvalError,
     evaluate_spec,
 )
-from m3l.files import fault_exit
+from m3l.files import command
 from m3l.plugins import PluginError
 from m3l.runs.calibration import CalibrationError
 from m3l.runs.cost import (
@@ -96,17 +96,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--skip-evaluated", action="store_true",
                         help="eval: skip runs whose eval.json matches the current config and eval block")
     return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    """The command; a damaged file or a refused write ends it with one line (:func:`m3l.files.fault_exit`)."""
-    try:
-        return _main(argv)
-    except (OSError, ValueError) as err:
-        code = fault_exit(err)
-        if code is None:
-            raise
-        return code
 
 
 def _main(argv: list[str] | None) -> int:
@@ -239,6 +228,10 @@ def _evaluate(spec: Spec, runs: list[RunConfig], args: argparse.Namespace) -> in
     except EvalError as err:
         return _error(err, EXIT_EVAL)
     return 0
+
+
+# The command: a damaged file or a refused write ends it with one line (m3l.files.command).
+main = command(_main)
 
 
 if __name__ == "__main__":

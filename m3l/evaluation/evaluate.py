@@ -59,7 +59,7 @@ from m3l.catalog import get_task
 from m3l.evaluation import video
 from m3l.evaluation.look import LOOK_FIELDS, finite, is_open_loop
 from m3l.evaluation.protocol import EVAL_PRECISION, EvalError, Played, Protocol
-from m3l.files import DamagedFileError, fault_exit, read_json
+from m3l.files import DamagedFileError, command, read_json
 from m3l.runs.checkpoint import EXIT_UNUSABLE
 from m3l.runs.device import DeviceError, resolve_device
 from m3l.runs.rundir import RunDir
@@ -281,17 +281,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="skip runs whose eval.json matches the current config and eval block")
 
 
-def main(argv: list[str] | None = None) -> int:
-    """The command; a damaged file or a refused write ends it with one line (:func:`m3l.files.fault_exit`)."""
-    try:
-        return _main(argv)
-    except (OSError, ValueError) as err:
-        code = fault_exit(err)
-        if code is None:
-            raise
-        return code
-
-
 def _main(argv: list[str] | None) -> int:
     parser = argparse.ArgumentParser(prog="python -m m3l.evaluate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -325,6 +314,10 @@ def _main(argv: list[str] | None) -> int:
         print(INTERRUPTED, file=sys.stderr)
         return EXIT_INTERRUPTED
     return 0
+
+
+# The command: a damaged file or a refused write ends it with one line (m3l.files.command).
+main = command(_main)
 
 
 if __name__ == "__main__":

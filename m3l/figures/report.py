@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from m3l.catalog import ENV_FIGURE_NAMES, RESULT_FIGURE_TABLES, RESULT_FIGURES
-from m3l.files import DamagedFileError, fault_exit, validated_csv_text
+from m3l.files import DamagedFileError, command, validated_csv_text
 from m3l.methods import RECONSTRUCTION, get_method
 from m3l.runs.checkpoint import list_checkpoints
 from m3l.runs.rundir import RunDir
@@ -296,17 +296,6 @@ def report(spec_path: str | Path, results_root: str | Path = "results", out_dir:
     return written
 
 
-def main(argv: list[str] | None = None) -> int:
-    """The command; a damaged file or a refused write ends it with one line (:func:`m3l.files.fault_exit`)."""
-    try:
-        return _main(argv)
-    except (OSError, ValueError) as err:
-        code = fault_exit(err)
-        if code is None:
-            raise
-        return code
-
-
 def _main(argv: list[str] | None) -> int:
 
     parser = argparse.ArgumentParser(prog="python -m m3l.report", description=__doc__,
@@ -332,6 +321,10 @@ def _main(argv: list[str] | None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     return 0
+
+
+# The command: a damaged file or a refused write ends it with one line (m3l.files.command).
+main = command(_main)
 
 
 if __name__ == "__main__":
