@@ -50,3 +50,18 @@ def load_script(name: str):
     sys.modules[name] = module  # dataclasses of a script look their module up there
     spec.loader.exec_module(module)
     return module
+
+
+def door_floor_pixels(env):
+    """Which pixels of the door's current agent-view frame show the floor (a segmentation render
+    of the same camera and scene options): what the upright and floor-colour checks look at."""
+    import mujoco  # only the door tests need it
+
+    renderer = env._renderer
+    renderer.enable_segmentation_rendering()
+    try:
+        renderer.update_scene(env.data, camera=env.camera, scene_option=env._scene_option)
+        seg = renderer.render()
+    finally:
+        renderer.disable_segmentation_rendering()
+    return (seg[..., 0] == env.model.geom("floor").id) & (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM)

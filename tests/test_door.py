@@ -12,6 +12,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import door_floor_pixels
 from gymnasium.utils.env_checker import check_env
 
 import m3l.envs  # noqa: F401  (registers the tasks)
@@ -192,15 +193,7 @@ def test_touch_sensor_sees_its_pad(env):
 def test_image_is_upright(env):
     """The floor fills the bottom of the agent-view frame, not the top (robosuite's raw frames are flipped)."""
     env.reset(seed=0)
-    renderer = env._renderer
-    renderer.enable_segmentation_rendering()
-    try:
-        renderer.update_scene(env.data, camera=env.camera, scene_option=env._scene_option)
-        seg = renderer.render()
-    finally:
-        renderer.disable_segmentation_rendering()
-    floor = env.model.geom("floor").id
-    is_floor = (seg[..., 0] == floor) & (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM)
+    is_floor = door_floor_pixels(env)
     assert is_floor[-16:].mean() > is_floor[:16].mean()
     np.testing.assert_array_equal(env._render_image(), env._observation()["image"])
 

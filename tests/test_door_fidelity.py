@@ -17,6 +17,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco
 import numpy as np
 import pytest
+from conftest import door_floor_pixels
 
 from m3l.envs.door import DoorEnv
 from m3l.envs.tactile import TouchGridReader
@@ -153,14 +154,7 @@ def test_first_frame_statistics_and_grey_floor(reference_run):
     assert abs(image.mean() - RELEASE_IMAGE[0]) <= 6 and abs(image.std() - RELEASE_IMAGE[1]) <= 6
     env = reference_run["env"]
     env.reset(seed=0)
-    renderer = env._renderer
-    renderer.enable_segmentation_rendering()
-    try:
-        renderer.update_scene(env.data, camera=env.camera, scene_option=env._scene_option)
-        seg = renderer.render()
-    finally:
-        renderer.disable_segmentation_rendering()
-    floor = (seg[..., 0] == env.model.geom("floor").id) & (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM)
+    floor = door_floor_pixels(env)
     colour = env._render_image()[floor].astype(float).mean(axis=0)
     assert floor.mean() > 0.2 and colour.min() > 150 and colour.max() - colour.min() < 20, colour
 
