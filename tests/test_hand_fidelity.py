@@ -5,7 +5,8 @@ The release's numbers were measured by running its own env (its fork of gymnasiu
 measured the same way at the same kind of state. docs/fidelity.md#hand has the table.
 
 Reference states:
-* **rest**: ``reset(seed)`` then 20 zero actions (the block settles in the palm);
+* **rest**: ``reset(seed)`` then 20 zero actions (the block settles in the palm), and 60 to see
+  the settling end;
 * **frame**: ``reset(seed=0)`` then 30 zero actions, one 64x64 policy image;
 * **play**: seeds 0-2, 100 uniform random actions each (``default_rng(0)``), raw touch_grid
   normals read after every step (before symlog and the sign convention).
@@ -120,31 +121,59 @@ def test_the_hand_collides_with_its_meshes():
     assert stock_meshes.sum() == 1  # the stock: capsules and boxes, the forearm hull only
 
 
-def _sink_mm(env: HandRotateEnv, seed: int) -> float:
+def _heights_mm(env: HandRotateEnv, seed: int, steps: int) -> np.ndarray:
+    """The block's height (mm) at the first observation of ``seed`` and after each zero action."""
     env.reset(seed=seed)
-    z0 = env.data.qpos[env._object_qpos + 2]
-    for _ in range(20):
+    heights = [env.data.qpos[env._object_qpos + 2]]
+    for _ in range(steps):
         env.step(np.zeros(20))
-    return 1e3 * (z0 - env.data.qpos[env._object_qpos + 2])
+        heights.append(env.data.qpos[env._object_qpos + 2])
+    return 1e3 * np.array(heights)
+
+
+def _sink_mm(env: HandRotateEnv, seed: int) -> float:
+    heights = _heights_mm(env, seed, 20)
+    return heights[0] - heights[-1]
+
+
+def test_reset_settles_as_the_stock_env_and_the_release():
+    # The first observation comes after the stock settle, which the release's env inherits
+    # unchanged: 10 zero-action steps of 20 substeps, every servo at the centre of its range,
+    # from the straight hand. A longer settle would hide the sink below (see the next test).
+    env = HandRotateEnv(state_type="touch")
+    try:
+        env.reset(seed=0)
+        model, data = env.model, env.data
+        assert data.time == pytest.approx(10 * 20 * model.opt.timestep)
+        np.testing.assert_allclose(data.ctrl, model.actuator_ctrlrange.mean(axis=1))
+        hand_joints = env.initial_qpos[model.jnt_qposadr[model.actuator_trnid[:, 0]]]
+        np.testing.assert_array_equal(hand_joints, 0.0)  # each episode starts from qpos0
+    finally:
+        env.close()
 
 
 def test_block_rests_in_the_palm_under_zero_actions():
     env = HandRotateEnv(state_type="touch")
     try:
-        sinks = [_sink_mm(env, seed) for seed in range(5)]
+        heights = np.array([_heights_mm(env, seed, 60) for seed in range(5)])
         raw = env._reader.read(env.data)[2::3]
     finally:
         env.close()
-    # Ours: 1.7-4.2 mm over seeds 0-4 (the fingers are still closing on the block); guards the
-    # value we have against drift. The release's 0.4 mm is the next test.
-    assert 0.0 < np.mean(sinks) < 5.0
+    drops = heights[:, :-20:20] - heights[:, 20::20]  # (seed, window): steps 0-20, 20-40, 40-60
+    # Ours: 3.0 mm (1.7-4.2 over seeds 0-4) in the first window, the release's 0.4 mm is the
+    # next test; guards the value we have against drift.
+    assert 0.0 < drops[:, 0].mean() < 5.0
+    # A settling transient, not a steady creep: by steps 40-60 (2 s after the reset) the block
+    # drops as little as the release's does at its first observation (ours 0.34 mm).
+    assert drops[:, 2].mean() < 2.5 * RELEASE_SINK_MM < drops[:, 0].mean()
     # At rest the sensed normal force holds the block and the squeeze of the fingers: between one
-    # and four times its weight (ours 1.4-1.6 N for a 0.70 N block).
+    # and four times its weight (ours 1.4 N for a 0.70 N block, seed 4 after 60 steps).
     assert BLOCK_WEIGHT < np.abs(raw).sum() < 4 * BLOCK_WEIGHT
 
 
 @pytest.mark.xfail(strict=True, reason="docs/fidelity.md#hand: the release's block sinks 0.4 mm, "
-                   "ours 3 mm; not the MuJoCo version, not the hull geometry; cause open")
+                   "ours 3 mm; not the reset (the stock's, as the release's), not the MuJoCo "
+                   "version, not the hull geometry; cause open")
 def test_block_sinks_as_little_as_the_release():
     env = HandRotateEnv(state_type="touch")
     try:
