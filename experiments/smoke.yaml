@@ -9,6 +9,10 @@
 # Cost: 30 runs x 64 env steps (+ 2 frame-stack runs), 2 checkpoints each (steps 32 and 64),
 # evaluation 32 runs x 2 checkpoints x 1 episode x 2 conditions = 128 episodes of <= 16 steps.
 # Most of its time is process start-up and env construction, not learning (README, Benchmarks).
+# Every task renders on its named fast path (task_overrides below): the same scenes, cameras and
+# physics, pictures without the release's shadow pass or multisampling, which on a CPU rasteriser
+# cost 5-30x per frame and nothing that a plumbing check needs. experiments/paper.yaml and the
+# evidence specs keep the release's looks.
 experiment: smoke
 tasks: [insertion, door, hand]
 methods: [m3l, m3l_vision_policy, sequential, vision_only, end_to_end]
@@ -40,8 +44,13 @@ env:
   vec_env: dummy                # no subprocesses on 2 shared cores
 
 task_overrides:
+  insertion:
+    env: {kwargs: {look: fast}}               # no shadow pass, no multisampling
+  door:
+    env: {kwargs: {antialias: false}}         # no multisampling
   hand:
     train: {update: separate, rep_steps: 4}   # keep the hand's separate-optimizer path exercised
+    env: {kwargs: {image_mode: fast}}         # 64 x 64 directly, not 480 x 480 area-averaged
 
 eval:
   checkpoints: 2
