@@ -28,6 +28,11 @@ RELEASE_RAW_MEAN, RELEASE_RAW_MAX, RELEASE_ACTIVE = 0.0706, 0.300, 0.780
 RELEASE_PEG_MASS = 0.108  # kg, square peg + square handle
 # Release image at that state, one 64x64 frame, 0-255.
 RELEASE_IMAGE_MEAN, RELEASE_IMAGE_STD = 119.0, 56.0
+IMAGE_TOLERANCE = 0.05  # ours: -0.7% / -1.6%
+# Colours the release's camera-0 frame shows at every state (read off one of its frames, an
+# episode's step 20): the floor's two checker tiles where both lights reach them, and the floor
+# in the shadow of both lights.
+RELEASE_FLOOR_TONES = {"bright tile": (104, 155, 207), "dark tile": (41, 84, 125), "shadow": (36, 54, 72)}
 
 
 @pytest.fixture(scope="module")
@@ -106,16 +111,29 @@ def test_taxels_and_mass_at_the_reference_state(env):
 
 
 def test_image_statistics_at_the_reference_state(env):
-    """The release's camera 0 and scene: mean and spread of one frame within 20% of the release's.
+    """The release's camera 0 and scene: mean and spread of one frame within 5% of the release's.
 
-    Ours is darker (mean 99, std 48: -17% / -14%): every floor tone is 1.22x dimmer than the
-    release's in all three channels, with the same ratio between the checker's two tones, so the
-    texture is the same and some lighting term of the release's is not in our reference.
+    Both of the release's lights cast shadows (MJCF's default); when our fill light did not, its
+    light was clipped together with the headlight's, and the frame had mean 99 / std 48
+    (docs/pitfalls.md#light-passes).
     """
     image = reference_reset(env, "square30")["image"].astype(float)
     print(f"image mean {image.mean():.1f} std {image.std():.1f}")
-    assert image.mean() == pytest.approx(RELEASE_IMAGE_MEAN, rel=0.20)
-    assert image.std() == pytest.approx(RELEASE_IMAGE_STD, rel=0.20)
+    assert image.mean() == pytest.approx(RELEASE_IMAGE_MEAN, rel=IMAGE_TOLERANCE)
+    assert image.std() == pytest.approx(RELEASE_IMAGE_STD, rel=IMAGE_TOLERANCE)
+
+
+def test_floor_tones_are_the_releases(env):
+    """The lit checker tiles and the doubly shadowed floor have the release's colours, to 3 levels.
+
+    With the fill light in the headlight's pass, no pixel had the lit bright tile's colour (they
+    were 1.22x darker) and the two shadows never overlapped.
+    """
+    pixels = reference_reset(env, "square30")["image"].reshape(-1, 3).astype(int)
+    for tone, rgb in RELEASE_FLOOR_TONES.items():
+        matches = int(np.sum(np.abs(pixels - rgb).max(axis=1) <= 3))
+        print(f"{tone} {rgb}: {matches} pixels")
+        assert matches >= 50, f"the release's {tone} colour {rgb} is missing from the frame"
 
 
 def test_fast_look_is_the_same_picture_without_the_costly_passes():
@@ -126,12 +144,12 @@ def test_fast_look_is_the_same_picture_without_the_costly_passes():
         frames[look] = reference_reset(env, "square30")["image"].astype(int)
         env.close()
     # Peg and handle: yellow by hue, not brightness (the fast frame is darker everywhere). The
-    # masks agree to IoU 0.83; the rest is the peg's own shading, which the shadow pass changes.
+    # masks agree to IoU 0.79; the rest is the peg's own shading, which the shadow pass changes.
     yellow = {look: f[..., 0] > 2 * f[..., 2] + 20 for look, f in frames.items()}
     overlap = np.sum(yellow["release"] & yellow["fast"]) / np.sum(yellow["release"] | yellow["fast"])
     assert yellow["release"].sum() > 60, "the peg and its handle must show in camera 0's frame"
     assert overlap > 0.75, f"the peg sits elsewhere in the fast frame (IoU {overlap:.2f})"
-    # MuJoCo lights the scene brighter in its shadow pass than without one (mean 99 vs 71)
+    # MuJoCo lights the scene brighter in its shadow passes than without them (mean 118 vs 71)
     assert frames["fast"].mean() < frames["release"].mean() - 10, "the fast look has no shadow pass"
     with pytest.raises(ValueError, match=r"look='pretty' is not valid; choose one of \['release', 'fast'\]"):
         InsertionEnv(state_type="vision", pad_resolution=4, look="pretty")

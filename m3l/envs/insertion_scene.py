@@ -296,7 +296,7 @@ def _add_stage(spec: mujoco.MjSpec, look: str) -> None:
     """Floor, lights, headlight and cameras: the release's scene, or its cheaper ``fast`` look.
 
     ``fast`` keeps every position, colour and camera, and drops what a software rasteriser pays
-    most for: the shadow pass, the floor's reflection pass and multisampling
+    most for: the two shadow passes, the floor's reflection pass and multisampling
     (docs/fidelity.md#rendering has the measured cost and pixel difference of each).
     """
     faithful = look == "release"
@@ -315,13 +315,16 @@ def _add_stage(spec: mujoco.MjSpec, look: str) -> None:
         name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2.0, 2.0, 0.05], material="floor",
         group=GROUP_VISIBLE, contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY,
     )
-    # The release's two lights: a spot above the scene that casts the shadows, and a directional
-    # fill light from the camera's side.
-    spec.worldbody.add_light(name="top", pos=[0, 0, 1.0], dir=[0, 0, -1], castshadow=faithful)
-    spec.worldbody.add_light(
-        name="fill", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[0, -0.2, 1.0], dir=[0, 0.2, -0.8],
-        castshadow=False,
-    )
+    # The release's two lights, a spot above the scene and a directional fill light from the
+    # camera's side, both casting shadows (MJCF's default, which its XML kept). MuJoCo draws each
+    # shadow-casting light in a pass of its own and adds it to the frame, so its light is not
+    # clipped together with the headlight's: with the fill light in the headlight's pass, every
+    # floor tone was 1.22x too dark (docs/pitfalls.md#light-passes).
+    for name, kind, pos, direction in (
+        ("top", mujoco.mjtLightType.mjLIGHT_SPOT, [0, 0, 1.0], [0, 0, -1]),
+        ("fill", mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, [0, -0.2, 1.0], [0, 0.2, -0.8]),
+    ):
+        spec.worldbody.add_light(name=name, type=kind, pos=pos, dir=direction, castshadow=faithful)
     spec.visual.headlight.diffuse = [0.6, 0.6, 0.6]
     spec.visual.headlight.ambient = [0.3, 0.3, 0.3]
     spec.visual.rgba.haze = [0.15, 0.25, 0.35, 1.0]

@@ -69,12 +69,14 @@ _UPD_SRC = "benchmarks/update_throughput.py --batch 64, 2-core Debian VM, 2026-1
 THROUGHPUT: dict[str, Constant] = {
     # env steps/s of ONE env process (random actions, 64x64 render): what each SubprocVecEnv worker
     # runs at; GPU nodes render through EGL on the GPU, so these are conservative there.
-    # insertion: the release's scene (shadow pass, reflection, 4x MSAA; the default since
-    # 2026-12-20) made a step 0.09-0.17x as fast as 69f2c0b's plain frame in two rounds of
-    # alternating processes (benchmarks/env_throughput.py, AMD EPYC, loaded): the idle 101.6
-    # steps/s scaled by 0.13, not measured idle. Touch alone renders nothing: unchanged.
-    "env_insertion_vision_and_touch": Constant(13.2, "steps/s", _ENV_SRC + " (32x32 pads), x 0.13 (release scene)"),
-    "env_insertion_vision": Constant(13.2, "steps/s", _ENV_SRC + " (32x32 pads; touch still simulated), x 0.13"),
+    # insertion: the release's scene (the spot light's shadow pass, reflection, 4x MSAA; the
+    # default since 2026-12-20) made a step 0.09-0.17x as fast as 69f2c0b's plain frame in two
+    # rounds of alternating processes (benchmarks/env_throughput.py, AMD EPYC, loaded): x 0.13.
+    # The fill light's shadow pass (the release's brightness, docs/fidelity.md#rendering) made a
+    # vision+touch step 1.70x the CPU time in turns in one process: x 1/1.70. The idle 101.6
+    # steps/s scaled by both, not measured idle. Touch alone renders nothing: unchanged.
+    "env_insertion_vision_and_touch": Constant(7.8, "steps/s", _ENV_SRC + " (32x32 pads), x 0.13 / 1.70 (release scene)"),
+    "env_insertion_vision": Constant(7.8, "steps/s", _ENV_SRC + " (32x32 pads; touch still simulated), x 0.13 / 1.70"),
     "env_insertion_touch": Constant(170.6, "steps/s", _ENV_SRC + " (32x32 pads)"),
     # door: robosuite's Panda + OSC controller at 20 Hz; physics + pads cost more than insertion
     # 18.7 steps/s measured idle before the door took the release's 4x multisampling; scaled by
