@@ -28,7 +28,7 @@ RELEASE_RAW_MEAN, RELEASE_RAW_MAX, RELEASE_ACTIVE = 0.0706, 0.300, 0.780
 RELEASE_PEG_MASS = 0.108  # kg, square peg + square handle
 # Release image at that state, one 64x64 frame, 0-255.
 RELEASE_IMAGE_MEAN, RELEASE_IMAGE_STD = 119.0, 56.0
-IMAGE_TOLERANCE = 0.05  # ours: -0.7% / -1.6%
+IMAGE_TOLERANCE = 0.05  # ours: -2.3% / -2.5% (116.3 / 54.6)
 # Colours the release's camera-0 frame shows at every state (read off one of its frames, an
 # episode's step 20): the floor's two checker tiles where both lights reach them, and the floor
 # in the shadow of both lights.
@@ -134,6 +134,16 @@ def test_floor_tones_are_the_releases(env):
         matches = int(np.sum(np.abs(pixels - rgb).max(axis=1) <= 3))
         print(f"{tone} {rgb}: {matches} pixels")
         assert matches >= 50, f"the release's {tone} colour {rgb} is missing from the frame"
+
+
+def test_peg_colour_is_the_releases(env):
+    """The peg and handle are the release's yellow, red = green and blue 1/8 of them (rgba 0.8,
+    0.8, 0.1): in the release's frames every yellow pixel has red = green; ours had 0.95 / 0.75."""
+    pixels = reference_reset(env, "square30")["image"].reshape(-1, 3).astype(int)
+    yellow = pixels[pixels[:, 0] > pixels[:, 2] + 60]
+    assert len(yellow) > 60, "the peg and its handle must show in camera 0's frame"
+    assert np.median(np.abs(yellow[:, 0] - yellow[:, 1])) <= 1
+    assert np.median(yellow[:, 2] / yellow[:, 0]) == pytest.approx(0.125, abs=0.01)
 
 
 def test_fast_look_is_the_same_picture_without_the_costly_passes():

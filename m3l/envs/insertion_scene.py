@@ -60,9 +60,10 @@ LINKAGE = {
 LINKAGE_SOLIMP = (0.9999, 0.9999, 0.001, 0.5, 2.0)  # near-rigid linkage: see _couple_linkage
 HANDLE_SIDES = 32  # polygon of the cylindrical handles: 0.08 mm from a true circle, cheaper than 96
 
-PEG_RGBA = HANDLE_RGBA = [0.95, 0.75, 0.1, 1.0]  # peg and handle yellow, as the release's
-WALL_RGBA = [0.55, 0.55, 0.6, 1.0]
-
+# The release's colours; the gripper's are its Menagerie materials' (docs/fidelity.md#insertion).
+PEG_RGBA = HANDLE_RGBA = [0.8, 0.8, 0.1, 1.0]
+WALL_RGBA = [0.5, 0.5, 0.5, 1.0]
+GRIPPER_BLACK, GRIPPER_GRAY = [0.149, 0.149, 0.149, 1.0], [0.4627, 0.4627, 0.4627, 1.0]
 # Rendering (docs/fidelity.md#rendering): "release" is the release's scene; "fast" drops its
 # shadow, reflection and multisampling passes and keeps everything else.
 LOOKS = ("release", "fast")
@@ -121,6 +122,8 @@ def _gripper_spec() -> mujoco.MjSpec:
         if geom.contype or geom.conaffinity:
             geom.group = GROUP_COLLISION
             geom.contype, geom.conaffinity = GRIPPER_CONTYPE, GRIPPER_CONAFFINITY
+        elif geom.name.endswith("_visual"):  # the driver links are grey, the rest black
+            geom.rgba = GRIPPER_GRAY if "outer_knuckle" in geom.name else GRIPPER_BLACK
     # The fingertip boxes become the tactile pads below; the thin "fingerpad" boxes go too.
     for side in ("left", "right"):
         for geom_name in (f"{side}_fingertip_collision", f"{side}_fingerpad_collision"):
@@ -188,7 +191,7 @@ def _add_base(spec: mujoco.MjSpec, gripper: mujoco.MjSpec, ranges: np.ndarray) -
     base = spec.worldbody.add_body(name="gripper_base", pos=[0, 0, BASE_HEIGHT])
     base.add_geom(
         name="mount", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.035, 0.01, 0], pos=[0, 0, 0.01],
-        rgba=[0.15, 0.15, 0.15, 1], contype=0, conaffinity=0, group=GROUP_VISUAL, mass=0.5,
+        rgba=GRIPPER_BLACK, contype=0, conaffinity=0, group=GROUP_VISUAL, mass=0.5,
     )
     for axis_name, axis in zip("xyz", np.eye(3)):
         base.add_joint(
@@ -312,14 +315,11 @@ def _add_stage(spec: mujoco.MjSpec, look: str) -> None:
     floor = spec.add_material(name="floor", texrepeat=[5, 5], texuniform=True, reflectance=0.2 if faithful else 0.0)
     floor.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor_checker"
     spec.worldbody.add_geom(
-        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2.0, 2.0, 0.05], material="floor",
+        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05], material="floor",  # infinite
         group=GROUP_VISIBLE, contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY,
     )
-    # The release's two lights, a spot above the scene and a directional fill light from the
-    # camera's side, both casting shadows (MJCF's default, which its XML kept). MuJoCo draws each
-    # shadow-casting light in a pass of its own and adds it to the frame, so its light is not
-    # clipped together with the headlight's: with the fill light in the headlight's pass, every
-    # floor tone was 1.22x too dark (docs/pitfalls.md#light-passes).
+    # The release's spot light above the scene and directional fill light, both casting shadows
+    # (MJCF's default): this sets the brightness too (docs/pitfalls.md#light-passes).
     for name, kind, pos, direction in (
         ("top", mujoco.mjtLightType.mjLIGHT_SPOT, [0, 0, 1.0], [0, 0, -1]),
         ("fill", mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, [0, -0.2, 1.0], [0, 0.2, -0.8]),
@@ -327,6 +327,8 @@ def _add_stage(spec: mujoco.MjSpec, look: str) -> None:
         spec.worldbody.add_light(name=name, type=kind, pos=pos, dir=direction, castshadow=faithful)
     spec.visual.headlight.diffuse = [0.6, 0.6, 0.6]
     spec.visual.headlight.ambient = [0.3, 0.3, 0.3]
+    spec.visual.headlight.specular = [0.0, 0.0, 0.0]
+    spec.stat.center, spec.stat.extent = [0.0, 0.0, 0.05], 0.3  # sizes shadow map, clip planes
     spec.visual.rgba.haze = [0.15, 0.25, 0.35, 1.0]
     spec.visual.global_.offwidth = spec.visual.global_.offheight = 1024  # high-res figures
     spec.visual.quality.offsamples = RELEASE_OFFSAMPLES if faithful else 0
