@@ -12,8 +12,8 @@ gymnasium face), :mod:`m3l.envs.door_scene` builds and drives the robosuite scen
 Observation (keys selected by ``state_type``)
     ``image``: uint8 (64, 64, 3), robosuite's ``agentview`` camera, upright (row 0 = top of the
     scene; robosuite's own offscreen images are vertically flipped and the release flipped them
-    back), with the release's 4x multisampling unless ``antialias=False``
-    (docs/fidelity.md#door-rendering).
+    back), with the release's 4x multisampling unless ``antialias=False``, and the release's
+    visual meshes unless ``meshes="low_poly"`` (docs/fidelity.md#door-rendering).
     ``tactile``: float32 (6, 32, 32) = [right finger (shear x, shear y, normal), left finger (same)],
     symlog, each map in its own pad frame (x across the finger, y along it). This is the insertion
     order (right first); the release's door gave **left first** (docs/fidelity.md#observations).
@@ -61,6 +61,7 @@ from gymnasium import spaces
 
 from m3l.catalog import CONDITIONS, IMAGE_SIZE, STATE_TYPES
 from m3l.envs.common import check_choice, observation_space, uses_touch, uses_vision
+from m3l.envs.door_meshes import MESHES
 from m3l.envs.door_pads import RELEASE_PAD_RESOLUTION
 from m3l.envs.door_scene import (
     DOOR_YAW,
@@ -107,8 +108,10 @@ class DoorEnv(gym.Env):
 
     ``tactile_pads=False`` builds the stock Robotiq fingers (vision only); it exists to measure what
     the pads cost, not for experiments, since the pads change the contact physics.
-    ``antialias=False`` renders without multisampling: the fast path, a different picture
-    (docs/fidelity.md#door-rendering).
+    ``antialias=False`` renders without multisampling, ``meshes="low_poly"`` draws the robot,
+    gripper and pedestal with capped convex hulls of their visual parts instead of the ~175k-
+    triangle meshes: two cheaper pictures that combine, the physics and touch unchanged
+    (docs/fidelity.md#door-rendering). The default is the release's picture.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -125,6 +128,7 @@ class DoorEnv(gym.Env):
         render_mode: str | None = None,
         camera: str = "agentview",
         antialias: bool = True,
+        meshes: str = "release",
     ):
         self.state_type = check_choice("state_type", state_type, STATE_TYPES)
         self.condition = check_choice("condition", condition, CONDITIONS)
@@ -140,8 +144,11 @@ class DoorEnv(gym.Env):
         self.randomize_yaw = randomize_yaw
         self.camera = camera
         self.antialias = antialias
+        self.meshes = check_choice("meshes", meshes, MESHES)
 
-        self.sim_env = TactileDoor(pad_resolution=pad_resolution if tactile_pads else None)
+        self.sim_env = TactileDoor(
+            pad_resolution=pad_resolution if tactile_pads else None, meshes=meshes
+        )
         sim = self.sim_env.sim
         self.model: mujoco.MjModel = sim.model._model
         self.data: mujoco.MjData = sim.data._data

@@ -15,7 +15,9 @@ pads and sensors in :mod:`m3l.envs.door_pads`. What differs from stock robosuite
 * explicit collision flags: native CCD and multi-CCD off (docs/pitfalls.md#mujoco-version-drift);
 * sensors evaluated in the last physics substep of a control step only, the one whose reading
   the observation takes (``_pre_action``): the same observations, 24 fewer sensor passes per step;
-* the arm's OSC torques computed in one pass (:mod:`m3l.envs.door_control`), robosuite's to 1e-9.
+* the arm's OSC torques computed in one pass (:mod:`m3l.envs.door_control`), robosuite's to 1e-9;
+* optionally (``meshes="low_poly"``), the visual meshes drawn as capped convex hulls
+  (:mod:`m3l.envs.door_meshes`), the physics untouched.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from robosuite.environments.manipulation.door import Door
 from robosuite.utils.binding_utils import MjSim
 
 from m3l.envs.door_control import ArmOSC
+from m3l.envs.door_meshes import MESHES, use_low_poly_visuals
 from m3l.envs.door_pads import Robotiq85TactileGripper
 
 # The release's fixed arm configuration: the open gripper straddles the handle
@@ -57,8 +60,11 @@ class TactileDoor(Door):
     The door pose is chosen by the owner through ``door_pose`` before each ``reset``.
     """
 
-    def __init__(self, pad_resolution: int | None = 31, **kwargs: Any):
+    def __init__(self, pad_resolution: int | None = 31, meshes: str = "release", **kwargs: Any):
+        if meshes not in MESHES:
+            raise ValueError(f"meshes={meshes!r} is not valid; choose one of {list(MESHES)}")
         self.pad_resolution = pad_resolution
+        self.meshes = meshes
         self.tactile_sensors: tuple[str, ...] = ()
         self.door_pose = (*TRAIN_DOOR_XY, DOOR_YAW)
         self.grip_command = 0.0
@@ -113,7 +119,11 @@ class TactileDoor(Door):
             texture.colorspace = mujoco.mjtColorSpace.mjCOLORSPACE_LINEAR
         spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_NATIVECCD
         spec.option.enableflags &= ~int(mujoco.mjtEnableBit.mjENBL_MULTICCD)
-        self.sim = MjSim(spec.compile())
+        model = spec.compile()
+        if self.meshes == "low_poly":  # needs the compiled meshes' frames, hence a second compile
+            use_low_poly_visuals(spec, model)
+            model = spec.compile()
+        self.sim = MjSim(model)
         self.sim.forward()
         self.initialize_time(self.control_freq)
 
