@@ -1,6 +1,7 @@
 """Env steps/s and reset time of m3l/Door-v0 beside robosuite's stock Door, in one process.
 
     MUJOCO_GL=egl python benchmarks/door_throughput.py [--steps 60] [--rounds 2]
+    MUJOCO_GL=egl python benchmarks/door_throughput.py --render-options [--steps 20] [--png P]
 
 The stock env is robosuite 1.5.2's ``Door`` (Panda, Robotiq 85, OSC_POSE, 64x64 ``agentview``
 camera observation through robosuite's own offscreen renderer: 4x multisampling, floor
@@ -15,6 +16,12 @@ before any takes step t + 1) and the median step time is reported (steps/s from 
 time in brackets). "CPU ms" is the median process CPU time per step (all threads, llvmpipe's
 included): it does not grow with other users' load the way wall time does. Actions are small
 random deltas; an episode that ends is reset untimed.
+``--render-options`` times the door's cheaper pictures instead, against the default in the same
+process, step by step in turns: ``meshes="low_poly"``, ``antialias=False`` and both, with a
+touch-only env for the physics' share. Per variant it prints steps/s, the render time of one more
+frame of the same state (wall and CPU ms), the mesh triangles in the frame, and how far its
+pictures are from the default's (mean absolute difference, share of pixels off by more than 8
+levels, over every step's state); ``--png`` saves the four pictures of two states side by side.
 Targets: at least 1.5x the release's 9.9 steps/s vision+touch, and the pads and
 sensors at most 30% over the stock Door's step time. The release's figure was measured for this
 project (not by the authors) on another 2-core VM whose CPU has AVX-512 and AMX; the report names
@@ -31,12 +38,16 @@ from collections.abc import Callable
 # m3l.envs before robosuite (which imports mujoco): it sets MUJOCO_GL, which mujoco reads when
 # imported, and silences robosuite's import notices (docs/pitfalls.md#headless-rendering)
 from m3l.envs.door import DOOR_YAW, INITIAL_QPOS, TRAIN_DOOR_XY, DoorEnv
+from m3l.envs.door_meshes import scene_mesh_faces
 
 # isort: split
 import numpy as np
 import robosuite
 from _common import machine_line
+from PIL import Image
 from robosuite.controllers import load_composite_controller_config
+
+from m3l.atomic import atomic_write_bytes
 
 # the authors' release (robosuite 1.4.1 fork), vision+touch, measured for this project on another
 # 2-core VM (AVX-512, AMX CPU)
@@ -105,7 +116,9 @@ VARIANTS: dict[str, Callable[[], object]] = {
     STOCK: lambda: _Stock(camera=True),
     "stock robosuite Door, no camera": lambda: _Stock(camera=False),
     "m3l vision+touch, 31x31 pads": lambda: _Ours(state_type="vision_and_touch"),
-    "m3l vision+touch, antialias=False": lambda: _Ours(state_type="vision_and_touch", antialias=False),
+    "m3l vision+touch, antialias=False": lambda: _Ours(
+        state_type="vision_and_touch", antialias=False
+    ),
     "m3l touch, 31x31 pads": lambda: _Ours(state_type="touch"),
     "m3l vision+touch, 8x8 pads": lambda: _Ours(state_type="vision_and_touch", pad_resolution=8),
     "m3l vision, no pads": lambda: _Ours(state_type="vision", tactile_pads=False),
@@ -218,14 +231,127 @@ def report(steps: dict[str, dict[str, float]], resets: dict[str, float]) -> str:
     return "\n".join(lines)
 
 
+RENDER_OPTIONS: dict[str, dict[str, object]] = {
+    "default (4x MSAA, release meshes)": {},
+    'meshes="low_poly"': {"meshes": "low_poly"},
+    "antialias=False": {"antialias": False},
+    'meshes="low_poly", antialias=False': {"meshes": "low_poly", "antialias": False},
+}
+PHYSICS = "touch only (physics, control, touch)"
+
+
+def _timed(call: Callable[[], object]) -> tuple[object, float, float]:
+    start, start_cpu = time.perf_counter(), time.process_time()
+    out = call()
+    return out, time.perf_counter() - start, time.process_time() - start_cpu
+
+
+def measure_render_options(steps: int = 20, seed: int = 0) -> dict[str, dict[str, object]]:
+    """Step, render and picture figures of each render option, in turns on the same states."""
+    actions = np.random.default_rng(seed).uniform(-0.3, 0.3, (steps, 6)).astype(np.float32)
+    envs = {
+        name: DoorEnv(state_type="vision_and_touch", **kw) for name, kw in RENDER_OPTIONS.items()
+    }
+    envs[PHYSICS] = DoorEnv(state_type="touch")
+    keys = ("step", "step_cpu", "render", "render_cpu", "diff", "changed")
+    out: dict[str, dict[str, list]] = {name: {k: [] for k in keys} for name in envs}
+    frames: list[list[np.ndarray]] = []
+    try:
+        for env in envs.values():  # warm-up: GL contexts; the same actions keep the same states
+            env.reset(seed=seed)
+            env.step(actions[0])
+        for a in actions:
+            obs = {}
+            for name, env in envs.items():
+                (o, _, terminated, truncated, _), wall, cpu = _timed(
+                    lambda env=env, a=a: env.step(a)
+                )
+                obs[name] = o.get("image")
+                out[name]["step"].append(wall)
+                out[name]["step_cpu"].append(cpu)
+                if name != PHYSICS:
+                    _, wall, cpu = _timed(env._render_image)
+                    out[name]["render"].append(wall)
+                    out[name]["render_cpu"].append(cpu)
+            reference = obs[next(iter(RENDER_OPTIONS))].astype(int)
+            for name in RENDER_OPTIONS:
+                diff = np.abs(obs[name].astype(int) - reference)
+                out[name]["diff"].append(diff.mean())
+                out[name]["changed"].append((diff.max(-1) > 8).mean())
+            frames.append([obs[name] for name in RENDER_OPTIONS])
+            if terminated or truncated:  # identical physics: every env ends together
+                for env in envs.values():
+                    env.reset(seed=seed)
+        faces = {
+            n: scene_mesh_faces(e._renderer.scene, e.model) for n, e in envs.items() if n != PHYSICS
+        }
+    finally:
+        for env in envs.values():
+            env.close()
+    figures = {name: {k: float(np.median(v)) if k.startswith(("step", "render")) and v else
+                      float(np.mean(v)) if v else float("nan") for k, v in d.items()}
+               for name, d in out.items()}  # fmt: skip
+    for name, n in faces.items():
+        figures[name]["faces"] = n
+    figures["frames"] = {"first": frames[0], "last": frames[-1]}
+    return figures
+
+
+def report_render_options(figures: dict[str, dict[str, object]]) -> str:
+    base = figures[next(iter(RENDER_OPTIONS))]
+    physics = figures[PHYSICS]["step_cpu"]
+    header = (f"{'variant':38s} {'steps/s':>7s} {'CPU ms':>7s} {'x':>5s} {'render ms':>9s} "
+              f"{'CPU':>6s} {'x':>5s} {'faces':>7s} {'diff':>5s} {'>8 lv':>6s}")  # fmt: skip
+    lines = [header]
+    for name in (*RENDER_OPTIONS, PHYSICS):
+        f = figures[name]
+        row = f"{name:38s} {1 / f['step']:7.2f} {1e3 * f['step_cpu']:7.1f} {base['step_cpu'] / f['step_cpu']:5.2f}"
+        if name != PHYSICS:
+            row += (f" {1e3 * f['render']:9.1f} {1e3 * f['render_cpu']:6.1f} "
+                    f"{base['render_cpu'] / f['render_cpu']:5.2f} {f['faces']:7d} "
+                    f"{f['diff']:5.2f} {100 * f['changed']:5.1f}%")  # fmt: skip
+        lines.append(row)
+    lines.append("")
+    lines.append(
+        "x: the default's CPU time over the variant's (same process, in turns); diff: mean |pixel|"
+    )
+    lines.append(
+        "difference from the default's frame of the same state; >8 lv: pixels off by more than 8"
+    )
+    for name in RENDER_OPTIONS:
+        f = figures[name]
+        lines.append(f"  {name:38s} step CPU: physics {1e3 * physics:.1f} ms + render and the rest "
+                     f"{1e3 * (f['step_cpu'] - physics):.1f} ms")  # fmt: skip
+    return "\n".join(lines + ["", machine_line()])
+
+
+def save_side_by_side(frames: dict[str, list[np.ndarray]], path: str, scale: int = 3) -> None:
+    """The four pictures (columns, in RENDER_OPTIONS order) of the first and last state (rows)."""
+    grid = np.concatenate([np.concatenate(row, axis=1) for row in frames.values()], axis=0)
+    image = Image.fromarray(grid).resize(
+        (grid.shape[1] * scale, grid.shape[0] * scale), Image.NEAREST
+    )
+    atomic_write_bytes(path, lambda f: image.save(f, format="PNG", optimize=True))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=60, help="timed steps per round")
     parser.add_argument("--rounds", type=int, default=2, help="round-robin repeats")
     parser.add_argument("--resets", type=int, default=5, help="timed resets per variant")
+    parser.add_argument("--render-options", action="store_true",
+                        help='time meshes="low_poly" and antialias=False against the default')  # fmt: skip
+    parser.add_argument("--png", help="with --render-options: save the pictures side by side here")
     args = parser.parse_args()
     load = os.getloadavg()[0]
     print(f"load average before: {load:.2f} on {os.cpu_count()} cores", flush=True)
+    if args.render_options:
+        figures = measure_render_options(args.steps)
+        print(report_render_options(figures))
+        if args.png:
+            save_side_by_side(figures["frames"], args.png)
+        print(f"load average after: {os.getloadavg()[0]:.2f}")
+        return
     steps = measure_steps(args.steps, args.rounds)
     resets = measure_resets(args.resets)
     print(report(steps, resets))
