@@ -109,8 +109,8 @@ class DoorEnv(gym.Env):
     ``tactile_pads=False`` builds the stock Robotiq fingers (vision only); it exists to measure what
     the pads cost, not for experiments, since the pads change the contact physics.
     ``antialias=False`` renders without multisampling, ``meshes="low_poly"`` draws the robot,
-    gripper and pedestal with capped convex hulls of their visual parts instead of the ~175k-
-    triangle meshes: two cheaper pictures that combine, the physics and touch unchanged
+    gripper and pedestal with each visual part's mesh simplified to 2 cm (11k triangles in the
+    frame instead of ~175k): two cheaper pictures that combine, the physics and touch unchanged
     (docs/fidelity.md#door-rendering). The default is the release's picture.
     """
 

@@ -16,7 +16,7 @@ pads and sensors in :mod:`m3l.envs.door_pads`. What differs from stock robosuite
 * sensors evaluated in the last physics substep of a control step only, the one whose reading
   the observation takes (``_pre_action``): the same observations, 24 fewer sensor passes per step;
 * the arm's OSC torques computed in one pass (:mod:`m3l.envs.door_control`), robosuite's to 1e-9;
-* optionally (``meshes="low_poly"``), the visual meshes drawn as capped convex hulls
+* optionally (``meshes="low_poly"``), the visual meshes simplified by vertex clustering
   (:mod:`m3l.envs.door_meshes`), the physics untouched.
 """
 
