@@ -21,9 +21,12 @@ values it already had for the redone steps (it never rewrites a step).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
 import os
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -54,8 +57,48 @@ class ResumableTensorBoardFormat(TensorBoardOutputFormat):
     def __init__(self, folder: str | Path, purge_step: int | None = None) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
-        self.writer = SummaryWriter(log_dir=str(folder), purge_step=purge_step)
+        self.folder = Path(folder)
+        _quiet_event_writer_threads()  # first: the writer thread writes its first event at once
+        with self._naming_the_folder():
+            self.writer = SummaryWriter(log_dir=str(folder), purge_step=purge_step)
         self._is_closed = False
+
+    def write(self, key_values: dict[str, Any], key_excluded: dict[str, tuple[str, ...]], step: int = 0) -> None:
+        with self._naming_the_folder():
+            super().write(key_values, key_excluded, step)
+
+    def close(self) -> None:
+        with self._naming_the_folder():
+            super().close()
+
+    @contextlib.contextmanager
+    def _naming_the_folder(self) -> Iterator[None]:
+        """TensorBoard writes from a worker thread and re-raises its error at the next write here,
+        without a file name (a full disk: ``[Errno 28]`` alone); the run's one error line must name
+        where the space ran out."""
+        try:
+            yield
+        except OSError as exc:
+            if exc.filename is None:
+                raise OSError(exc.errno, exc.strerror, str(self.folder)) from exc
+            raise
+
+
+def _quiet_event_writer_threads() -> None:
+    """Keep TensorBoard's writer thread from printing a traceback for a write error: the same
+    error reaches the training thread at its next write (``_naming_the_folder``), which reports it
+    as the run's one line. Every other thread's exception is printed as before."""
+    previous = threading.excepthook
+    if getattr(previous, "m3l_quiet", False):
+        return
+
+    def hook(args: threading.ExceptHookArgs) -> None:
+        if isinstance(args.exc_value, OSError) and type(args.thread).__name__ == "_AsyncWriterThread":
+            return
+        previous(args)
+
+    hook.m3l_quiet = True  # type: ignore[attr-defined]
+    threading.excepthook = hook
 
 
 class WandbFormat(KVWriter):
