@@ -13,8 +13,11 @@ experiment: cpu_door_look
 
 env:
   kwargs:
-    antialias: false          # no 4x multisampling: the same scene, camera and task, harder edges.
-                              # Speed only: 0.74x the CPU time of a default step on llvmpipe
+    meshes: low_poly          # the robot, gripper and mount drawn with 16x fewer triangles (their
+                              # vertices clustered to 2 cm cells, about a pixel) and no 4x
+    antialias: false          # multisampling: the same scene, camera, physics and touch (tested
+                              # bit-identical), a picture 7 grey levels off per pixel on average.
+                              # Speed only: 0.36x the CPU time of a default step on llvmpipe
 
 variants:
   remedy: {model: {conv_scale: 20.0, feature_norm: running}}

@@ -243,8 +243,8 @@ CONFIG_HASHES = {  # spec file -> {run id: config hash}, in the order Spec.runs(
         "insertion/vision_only/remedy/seed2": "543c15c464b97625",
     },
     "cpu_door_look": {
-        "door/m3l/remedy/seed0": "f733830dae00bef8",
-        "door/vision_only/remedy/seed0": "d75441f4257d61bc",
+        "door/m3l/remedy/seed0": "f9342168d8b57f7b",
+        "door/vision_only/remedy/seed0": "7f8cf72a1d578bbb",
     },
 }
 
