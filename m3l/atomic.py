@@ -66,8 +66,8 @@ def describe_write_error(path: str | os.PathLike[str], err: OSError, needed: int
     if err.errno in SPACE_ERRNOS:
         need = f", {_size(needed)} needed" if needed is not None else ""
         return (f"cannot write {path}: {fault}; {_free(path)}{need}. Free space there (or write to "
-                "a larger file system), then rerun the same command (training resumes from its "
-                "newest checkpoint)")
+                "a larger file system), then rerun the same command: what it finished is kept (a "
+                "training run resumes from its newest checkpoint)")
     if err.errno in ACCESS_ERRNOS:
         return (f"cannot write {path}: {fault}. Make {path.parent} writable by this user (uid "
                 f"{os.getuid()}) or choose another results_root, then rerun the same command")

@@ -568,6 +568,63 @@ def dag_two_invocations(tree: Tree) -> Outcome:
     return Outcome("two processes at once", "DAG", False, refused, lost, line)
 
 
+# --- a real full file system -----------------------------------------------------------------------
+
+def tmpfs_mountable() -> bool:
+    """Whether this process may mount a tmpfs (root or CAP_SYS_ADMIN): the real-disk rows need one;
+    elsewhere they are left out of the table and their tests skip."""
+    with tempfile.TemporaryDirectory(prefix="m3l-tmpfs-") as where:
+        mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", where],
+                                 capture_output=True).returncode == 0
+        if mounted:
+            subprocess.run(["umount", where], check=True)
+    return mounted
+
+
+@contextlib.contextmanager
+def on_full_tmpfs(tree: Tree, leave: int) -> Iterator[tuple[Tree, Path]]:
+    """A copy of ``tree`` on a tmpfs of its own, filled by one file until ``leave`` bytes are free
+    (the kernel rounds to pages); yields the copy and the filler, whose removal is the fix."""
+    mount = tree.root.with_name(tree.root.name + "-tmpfs")
+    mount.mkdir()
+    size = sum(p.stat().st_size for p in tree.root.rglob("*") if p.is_file()) + 16 * 2**20
+    subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(mount)], check=True)
+    try:
+        shutil.copytree(tree.root, mount / "tree")
+        filler = mount / "filler"
+        with open(filler, "wb") as f:
+            f.write(bytes(max(shutil.disk_usage(mount).free - leave, 0)))
+        yield Tree(mount / "tree"), filler
+    finally:
+        subprocess.run(["umount", "--lazy", str(mount)], check=False)
+        mount.rmdir()
+
+
+def real_disk_full(stage: str, leave: int, *needles: str) -> Callable[[Tree], Outcome]:
+    """The stage's command on a file system that really is full (a tmpfs with ``leave`` bytes
+    free): every write path, TensorBoard's event files included, meets the kernel's ENOSPC."""
+    def inject(tree: Tree) -> Outcome:
+        if stage == "train":
+            tree.unfinish()
+        with on_full_tmpfs(tree, leave) as (full, filler):
+            command, whole = {
+                "train": (full.train, lost_training), "evaluate": (full.evaluate, lost_eval),
+                "aggregate": (lambda: full.report("aggregate"), lost_tables),
+                "figures": (lambda: full.report("figures"), lost_tables)}[stage]
+            if stage == "evaluate":
+                full.run.eval_csv.unlink()
+            elif stage == "aggregate":
+                (full.tables / "summary.csv").unlink()
+            out = diagnosed(full, "ENOSPC, a real full tmpfs", stage, command, whole,
+                            "No space left on device", *needles, fix=filler.unlink)
+            out.said = out.said.replace(str(full.root), str(tree.root))
+            return out
+
+    inject.__name__ = f"{stage}_real_disk_full_{leave}"
+    inject.needs_tmpfs = True  # type: ignore[attr-defined]
+    return inject
+
+
 INJECTIONS: list[Callable[[Tree], Outcome]] = [
     train_sigkill, train_kill_mid_checkpoint, train_torn_log, train_garbage_log,
     *(train_checkpoint(k) for k in ("torn", "empty", "garbage")),
@@ -585,6 +642,9 @@ INJECTIONS: list[Callable[[Tree], Outcome]] = [
     figures_enospc,
     *(cost_calibration(k) for k in ("torn", "empty", "garbage")),
     dag_two_invocations,
+    real_disk_full("train", 0, "free on"), real_disk_full("train", 64 * 1024, "step_96.pt", "needed"),
+    real_disk_full("evaluate", 0, "free on"), real_disk_full("aggregate", 0, "free on"),
+    real_disk_full("figures", 0, "free on"),
 ]
 
 NOT_COVERED = [
@@ -595,8 +655,8 @@ NOT_COVERED = [
     "SIGKILL in the middle of every write: the trainer is killed at a random moment (a real "
     "SIGKILL), and the leftovers of a kill mid-write (a temp file beside the target, a torn last "
     "log row) are planted, rather than a kill timed into each write",
-    "a real full file system (a tmpfs): ENOSPC is injected as the OSError the kernel returns, "
-    "where the harness opens files; TensorBoard's event files and MP4 videos are not covered",
+    "MP4 videos on a full disk (a real full tmpfs covers train_log.csv, checkpoints, TensorBoard's "
+    "event files, eval rows, tables and figures; its rows need a tmpfs mount, so root)",
     "stale locks across hosts rest on flock over the shared file system: NFS needs its lock "
     "manager for a lock to exclude a process on another node",
 ]
@@ -605,7 +665,8 @@ NOT_COVERED = [
 def run_all(names: list[str] | None = None, log: Callable[[str], None] = print) -> list[Outcome]:
     """Each injection on its own copy of the finished pipeline."""
     chosen = [f for f in INJECTIONS if (not names or f.__name__ in names)
-              and (f is not dag_two_invocations or snakemake_command())]
+              and (f is not dag_two_invocations or snakemake_command())
+              and (not getattr(f, "needs_tmpfs", False) or tmpfs_mountable())]
     out = []
     with tempfile.TemporaryDirectory(prefix="m3l-faults-") as tmp:
         base = build(Path(tmp) / "base")

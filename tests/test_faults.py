@@ -26,6 +26,8 @@ def finished(tmp_path_factory):
 def test_a_fault_is_survived_or_diagnosed_and_nothing_is_lost(inject, finished, tmp_path):
     if inject is faults.dag_two_invocations and faults.snakemake_command() is None:
         pytest.skip("snakemake not installed")
+    if getattr(inject, "needs_tmpfs", False) and not faults.tmpfs_mountable():
+        pytest.skip("mounting a tmpfs needs root (or CAP_SYS_ADMIN)")
     copy = tmp_path / "tree"
     shutil.copytree(finished.root, copy)
     outcome = inject(faults.Tree(copy))
