@@ -118,6 +118,29 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def _remove_dead_writers_leftovers(path: Path) -> None:
+    """Temp siblings of ``path`` whose writer died (a SIGKILL, a node failure or the OOM killer
+    during its write) are garbage once ``path`` is whole again: without this each kill would leave
+    one behind for good, hidden beside the file. A writer still alive on this host keeps its own;
+    a writer of the same file on another node at the same moment is what the run lock and
+    Snakemake's directory lock exclude."""
+    for stale in path.parent.glob(f".{path.name}.tmp.*"):
+        pid = stale.name.removeprefix(f".{path.name}.tmp.").split(".")[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            with contextlib.suppress(OSError):
+                stale.unlink()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path, suffix: str = "", size: int | None = None) -> Iterator[Path]:
     """A temp sibling of ``path`` to write by name (for writers that want a file name, such as
@@ -133,6 +156,7 @@ def atomic_path(path: str | Path, suffix: str = "", size: int | None = None) -> 
             os.fsync(f.fileno())
         os.replace(tmp, path)
         _fsync_dir(path.parent)
+        _remove_dead_writers_leftovers(path)
     except Exception as err:
         refused = write_error(err)
         if refused is None or isinstance(err, WriteFailed):

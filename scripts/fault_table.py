@@ -568,6 +568,46 @@ def dag_two_invocations(tree: Tree) -> Outcome:
     return Outcome("two processes at once", "DAG", False, refused, lost, line)
 
 
+# --- a kill inside a write ----------------------------------------------------------------------------
+
+def leftovers(tree: Tree) -> list[Path]:
+    """Temp files of atomic writes still lying about (m3l.atomic's ``.NAME.tmp.PID`` names)."""
+    return sorted(tree.root.rglob(".*.tmp.*"))
+
+
+def killed_in_write(stage: str, name: str, moment: str) -> Callable[[Tree], Outcome]:
+    """The stage's command, in its own process, SIGKILLed inside one write of ``name``: with half
+    of its bytes out (``mid``) or with the temp file whole before its rename (``before_rename``);
+    then the same command again here. What the kill left must cost nothing and stay nowhere."""
+    def inject(tree: Tree) -> Outcome:
+        command, whole, argv = {
+            "train": (tree.train, lost_training, ["run", str(tree.spec), "--no-progress"]),
+            "evaluate": (tree.evaluate, lost_eval, ["run", str(tree.spec), "--stage", "eval"]),
+            "aggregate": (lambda: tree.report("aggregate"), lost_tables,
+                          ["report", str(tree.spec), "--stage", "aggregate"]),
+            "figures": (lambda: tree.report("figures"), lost_tables,
+                        ["report", str(tree.spec), "--stage", "figures", "--figures-dir", str(tree.root / "figures")]),
+        }[stage]
+        if stage == "train":
+            tree.unfinish()
+        elif stage == "evaluate":
+            tree.run.eval_csv.unlink()
+            tree.run.eval_json.unlink()
+        elif stage == "aggregate":
+            (tree.tables / name).unlink()
+        env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1", "M3L_KILL_IN_WRITE": f"{name}:{moment}"}
+        first = subprocess.run([sys.executable, str(REPO / "tests" / "kill_in_write.py"), *argv,
+                                "--results-root", str(tree.results)], env=env, capture_output=True, timeout=600)
+        out = survives(tree, f"SIGKILL inside a write ({moment.replace('_', ' ')})", stage, command, whole)
+        out.survived &= first.returncode == -signal.SIGKILL and not leftovers(tree)
+        out.said = f"{name}: " + ("killed" if first.returncode == -signal.SIGKILL else f"exit {first.returncode}") \
+            + (f"; left {[p.name for p in leftovers(tree)]}" if leftovers(tree) else "; nothing left behind")
+        return out
+
+    inject.__name__ = f"{stage}_killed_in_write_{name.replace('@', '_').replace('.', '_')}_{moment}"
+    return inject
+
+
 # --- a real full file system -----------------------------------------------------------------------
 
 def tmpfs_mountable() -> bool:
@@ -645,6 +685,10 @@ INJECTIONS: list[Callable[[Tree], Outcome]] = [
     real_disk_full("train", 0, "free on"), real_disk_full("train", 64 * 1024, "step_96.pt", "needed"),
     real_disk_full("evaluate", 0, "free on"), real_disk_full("aggregate", 0, "free on"),
     real_disk_full("figures", 0, "free on"),
+    killed_in_write("train", "train_log.csv@96", "mid"),
+    *(killed_in_write("train", n, m) for n in ("step_96.pt", "done.json") for m in ("mid", "before_rename")),
+    *(killed_in_write("evaluate", n, m) for n in ("eval.csv", "eval.json") for m in ("mid", "before_rename")),
+    killed_in_write("aggregate", "summary.csv", "mid"), killed_in_write("figures", "learning_curves.pdf", "mid"),
 ]
 
 NOT_COVERED = [
