@@ -48,6 +48,8 @@ from fakes import register_fake_tasks  # noqa: E402
 
 register_fake_tasks()
 
+sys.modules.setdefault("fault_table", sys.modules[__name__])  # one module when run as a script too
+
 from m3l import atomic  # noqa: E402
 from m3l.figures import report as report_command  # noqa: E402
 from m3l.run import main as run_command  # noqa: E402
@@ -65,7 +67,7 @@ SPEC = {
     "report": {"env_figures": [], "bootstrap_reps": 20, "curve_bins": 4, "mae": {"samples": 2}},
 }
 STEPS = list(range(32, 129, 32))  # the log rows and checkpoints of the finished run
-STAGES = ("train", "evaluate", "aggregate", "claims", "figures", "cost estimate", "DAG")
+STAGES = ("train", "evaluate", "aggregate", "claims", "figures", "cost estimate", "SLURM", "DAG")
 
 
 @dataclass
@@ -120,12 +122,13 @@ class Tree:
         self.run.train_log.write_text("".join(lines[: keep + 1]))
 
 
-def build(where: Path) -> Tree:
-    """The finished pipeline every injection starts from (built once, copied per injection)."""
+def build(where: Path, train_only: bool = False) -> Tree:
+    """The finished pipeline every injection starts from (built once, copied per injection);
+    ``train_only``: the trained run alone, all that the SLURM injections (training jobs) need."""
     tree = Tree(where)
     where.mkdir(parents=True, exist_ok=True)
     tree.spec.write_text(yaml.safe_dump(SPEC))
-    for step in (tree.train, tree.evaluate, lambda: tree.report("all")):
+    for step in (tree.train,) if train_only else (tree.train, tree.evaluate, lambda: tree.report("all")):
         code, said = step()
         if code != 0:
             raise RuntimeError(f"the pipeline the injections start from failed: {said[-2000:]}")
@@ -588,31 +591,53 @@ INJECTIONS: list[Callable[[Tree], Outcome]] = [
 ]
 
 NOT_COVERED = [
-    "the DAG's and a SLURM job's own faults beyond two DAG invocations at once: their jobs run the "
-    "commands above, so the same files are read and written the same way, but no fault is injected "
-    "through Snakemake's or SLURM's machinery here (a job's SIGKILL is the train row's SIGKILL; "
-    "tests/test_slurm.py requeues a real SLURM job twice)",
+    "the DAG's own faults beyond two invocations at once: its jobs run the commands above, so the "
+    "same files are read and written the same way, but no fault is injected through Snakemake's "
+    "machinery. The SLURM column's jobs are the submitit launcher's (`--launcher slurm`); the "
+    "Snakemake profile's SLURM jobs run `m3l.run --run ID`, the train column's command",
     "SIGKILL in the middle of every write: the trainer is killed at a random moment (a real "
-    "SIGKILL), and the leftovers of a kill mid-write (a temp file beside the target, a torn last "
-    "log row) are planted, rather than a kill timed into each write",
+    "SIGKILL, here and in a SLURM job), once in a SLURM job in the middle of a checkpoint write "
+    "(a write made to hang half-way), and the leftovers of a kill mid-write (a temp file beside "
+    "the target, a torn last log row) are planted, rather than a kill timed into each write",
     "a real full file system (a tmpfs): ENOSPC is injected as the OSError the kernel returns, "
-    "where the harness opens files; TensorBoard's event files and MP4 videos are not covered",
+    "where the harness opens files (in a SLURM job, by the job's own Python: "
+    "tests/slurm/hook/sitecustomize.py); TensorBoard's event files and MP4 videos are not covered",
     "stale locks across hosts rest on flock over the shared file system: NFS needs its lock "
-    "manager for a lock to exclude a process on another node",
+    "manager for a lock to exclude a process on another node (the test cluster has one node and "
+    "a local disk)",
 ]
 
 
+def slurm_injections(names: list[str] | None, log: Callable[[str], None]) -> list[Callable]:
+    """The SLURM column's injections (scripts/slurm_faults.py) that were asked for, or none where
+    the SLURM daemons cannot run here (said why)."""
+    import slurm_faults  # noqa: PLC0415 (it imports this module)
+    from slurmcluster import install  # noqa: PLC0415
+
+    chosen = [f for f in slurm_faults.INJECTIONS if not names or f.__name__ in names]
+    reason = install() if chosen else None
+    if reason is not None:
+        log(f"no SLURM column: the SLURM daemons cannot run here: {reason}")
+        return []
+    return chosen
+
+
 def run_all(names: list[str] | None = None, log: Callable[[str], None] = print) -> list[Outcome]:
-    """Each injection on its own copy of the finished pipeline."""
+    """Each injection on its own copy of the finished pipeline; the SLURM ones on one cluster."""
     chosen = [f for f in INJECTIONS if (not names or f.__name__ in names)
               and (f is not dag_two_invocations or snakemake_command())]
+    in_jobs = slurm_injections(names, log)
     out = []
-    with tempfile.TemporaryDirectory(prefix="m3l-faults-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="m3l-faults-") as tmp, contextlib.ExitStack() as stack:
         base = build(Path(tmp) / "base")
-        for inject in chosen:
+        if in_jobs:
+            from slurmcluster import started  # noqa: PLC0415
+
+            cluster = stack.enter_context(started())
+        for inject in chosen + in_jobs:
             copy = Path(tmp) / inject.__name__
             shutil.copytree(base.root, copy)
-            outcome = inject(Tree(copy))
+            outcome = inject(Tree(copy), cluster) if inject in in_jobs else inject(Tree(copy))
             outcome.said = outcome.said.replace(str(copy), "TREE")
             log(f"{inject.__name__}: {'survived' if outcome.survived else 'diagnosed' if outcome.diagnosed else 'FAILED'}"
                 f", lost {outcome.lost}  {outcome.said}")
@@ -644,9 +669,14 @@ def table(outcomes: list[Outcome]) -> str:
     return "\n".join([
         "# Reliability: faults injected, survived, diagnosed, lost", "",
         "Written by `python scripts/fault_table.py` (each injection is also a test in "
-        "`tests/test_faults.py`); do not edit by hand. Each injection runs on a copy of a tiny finished "
-        "pipeline (fake task, in-process envs): the fault is injected, the stage's command run, the "
-        "fault undone as the message says, the command run again. *survived*: the first run completes "
+        "`tests/test_faults.py`, the SLURM column's in `tests/test_slurm.py`); do not edit by hand. "
+        "Each injection runs on a copy of a tiny finished pipeline (fake task, in-process envs): the "
+        "fault is injected, the stage's command run, the fault undone as the message says, the "
+        "command run again. In the SLURM column the run is trained by a job of a real one-node SLURM "
+        "(slurmctld and slurmd, `m3l.run SPEC --launcher slurm`: submitit), killed there by "
+        "`scancel --signal=KILL` or, as by a failing node, by a SIGKILL of the trainer in the middle "
+        "of a checkpoint write, then requeued (`scontrol requeue`) or submitted again; what it said "
+        "is its SLURM log's line. *survived*: the first run completes "
         "with whole outputs; *diagnosed*: it stops with one `error:` line naming the file and the fault "
         "(and, for a full disk, the free space and the size needed), and the rerun completes; *lost*: "
         "finished rows, checkpoints, eval rows or tables missing at the end. TREE below is the copy's "

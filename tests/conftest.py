@@ -1,6 +1,5 @@
 import importlib.util
 import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -35,11 +34,11 @@ def slurm_packages() -> None:
         pytest.skip("M3L_SKIP_SLURM=1")
     if not sys.platform.startswith("linux"):
         pytest.skip("the SLURM checks need Linux (slurmctld/slurmd/munged)")
-    script = Path(__file__).resolve().parent / "slurm" / "install.sh"
-    inst = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=900, check=False)
-    if inst.returncode == 3:
-        pytest.skip(f"SLURM daemons cannot run here: {inst.stderr.strip()}")
-    assert inst.returncode == 0, f"installing slurm-wlm/munge failed:\n{inst.stderr[-3000:]}"
+    from slurmcluster import install  # noqa: PLC0415
+
+    reason = install()
+    if reason is not None:
+        pytest.skip(f"SLURM daemons cannot run here: {reason}")
 
 
 def load_script(name: str):

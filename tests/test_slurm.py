@@ -9,7 +9,11 @@ CPUs runs, in order:
    kills and requeues it) and once by USR2 (what SLURM sends before the time limit: submitit's
    ``checkpoint()`` hook requeues it): it resumes each time, its step count continues, and no
    log row or checkpoint is written twice;
-4. the daemons are shut down (fixture teardown, also on failure).
+4. the SLURM column of docs/reliability.md (scripts/slurm_faults.py): a job's trainer SIGKILLed
+   at a random moment and in the middle of a checkpoint write, a torn train_log.csv and a torn
+   checkpoint left before the job, a full disk inside it, a stale lock of a dead trainer on
+   another node; one job per injection (and one for its rerun), a few seconds of the fake task;
+5. the daemons are shut down (fixture teardown, also on failure).
 
 Skipped, with the reason, only where the daemons cannot run: not Linux, or Slurm missing and
 not installable (no root / no apt-get), or M3L_SKIP_SLURM=1. A daemon that is installed but does
@@ -20,19 +24,18 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import re
 import shutil
 import subprocess
 import sys
-import tempfile
 import time
 import warnings
 from pathlib import Path
 
 import pytest
 import yaml
-from conftest import TINY_MODEL
+from conftest import TINY_MODEL, load_script
+from slurmcluster import Cluster, started
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = ROOT / "tests" / "slurm"
@@ -45,48 +48,10 @@ SMOKE_ENV = {"pad_resolution": 8, "vec_env": "dummy", "max_episode_steps": 50}
 TEST_SLURM = {"gpus": 0, "cpus_per_task": 1, "mem_gb": 2.0, "time_min": 15, "signal_delay_s": 60}
 
 
-class Cluster:
-    def __init__(self, state: Path, env: dict[str, str]) -> None:
-        self.state, self.env = state, env
-
-    def run(self, cmd: list[str], timeout: float = 120, check: bool = True, **kw) -> subprocess.CompletedProcess:
-        out = subprocess.run(cmd, env=self.env, capture_output=True, text=True, timeout=timeout,
-                             check=False, **kw)
-        if check and out.returncode != 0:
-            raise AssertionError(f"{' '.join(map(str, cmd))} -> {out.returncode}\n"
-                                 f"stdout:\n{out.stdout[-4000:]}\nstderr:\n{out.stderr[-6000:]}")
-        return out
-
-    def job_state(self, job_id: str) -> str:
-        out = self.run(["squeue", "-h", "--states=all", "-o", "%T", "-j", job_id], check=False)
-        return out.stdout.strip()
-
-    def logs(self) -> str:
-        parts = []
-        for log in sorted((self.state / "log").glob("*.log")):
-            parts.append(f"--- {log.name}\n" + "\n".join(log.read_text(errors="replace").splitlines()[-25:]))
-        return "\n".join(parts)
-
-
 @pytest.fixture(scope="module")
 def cluster(slurm_packages: None):
-    # A short path: the MUNGE socket lives inside it (unix socket paths are limited to 107 bytes).
-    state = Path(tempfile.mkdtemp(prefix="m3l-slurm-", dir="/tmp"))
-    env = {**os.environ, "SLURM_CONF": str(state / "slurm.conf"), "OMP_NUM_THREADS": "1",
-           "PATH": f"{state / 'bin'}:{os.environ.get('PATH', '')}:/usr/sbin", "MUJOCO_GL": "egl"}
-    env.pop("SLURM_JOB_ID", None)  # in case pytest itself runs inside a SLURM job
-    try:
-        subprocess.run(["bash", str(SCRIPTS / "configure.sh"), str(state)], check=True,
-                       capture_output=True, text=True, timeout=60)
-        start = subprocess.run(["bash", str(SCRIPTS / "start.sh"), str(state)], capture_output=True,
-                               text=True, timeout=120, check=False,
-                               env={**env, "WATCH_PID": str(os.getpid())})  # no daemons outlive us
-        assert start.returncode == 0, f"the SLURM daemons did not start:\n{start.stdout}\n{start.stderr[-6000:]}"
-        yield Cluster(state, env)
-    finally:
-        subprocess.run(["bash", str(SCRIPTS / "stop.sh"), str(state)], capture_output=True, timeout=120,
-                       check=False)
-        shutil.rmtree(state, ignore_errors=True)
+    with started() as running:
+        yield running
 
 
 def write_spec(path: Path, experiment: str, seeds: list[int], train: dict, slurm: dict | None = TEST_SLURM) -> Path:
@@ -271,3 +236,25 @@ def test_requeued_training_job_resumes_from_its_checkpoint(cluster, tmp_path):
         assert int(re.search(r"step_(\d+)", done["resumed_from"]).group(1)) == int(stopped[-1]), log[-3000:]
     assert not [p for p in (run_dir / "checkpoints").iterdir() if p.name.startswith(".")]
     print(f"requeue check: {elapsed:.0f} s, checkpoints {steps}")
+
+
+# --- 4. faults injected into training jobs (the SLURM column of docs/reliability.md) ------------------
+
+slurm_faults = load_script("slurm_faults")
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    return slurm_faults.ft.build(tmp_path_factory.mktemp("slurm-faults") / "base", train_only=True)
+
+
+@pytest.mark.parametrize("inject", slurm_faults.INJECTIONS, ids=lambda f: f.__name__)
+def test_a_fault_in_a_slurm_job_is_survived_or_diagnosed_and_nothing_is_lost(inject, cluster, trained, tmp_path):
+    copy = tmp_path / "tree"
+    shutil.copytree(trained.root, copy)
+    t0 = time.time()
+    outcome = inject(slurm_faults.ft.Tree(copy), cluster)
+    print(f"{inject.__name__}: {time.time() - t0:.0f} s")
+    jobs = "\n".join(f"--- {p}\n{p.read_text()[-2000:]}" for p in sorted(copy.glob("results/*/slurm/*/*_log.*")))
+    assert outcome.survived or outcome.diagnosed, f"{outcome}\n{jobs}"
+    assert outcome.lost == 0, f"{outcome}\n{jobs}"

@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from m3l import plugins
+from m3l.files import fault_exit
 from m3l.runs import cost
 from m3l.runs.lock import run_lock, slurm_job_id
 from m3l.runs.preemption import StopRequest
@@ -117,6 +118,19 @@ class TrainJob:
 
     def __call__(self, cfg_dict: dict[str, Any], run_dir: str, logging: dict[str, Any] | None = None,
                  plugin_records: list[dict[str, str]] | None = None) -> dict[str, Any]:
+        """Train (or resume) the run. A damaged file or a refused write ends the job as it ends
+        ``python -m m3l.run``: one ``error:`` line in the job's log (the file, the fault, the fix)
+        and that command's exit code as the job's, rather than submitit's traceback."""
+        try:
+            return self._train(cfg_dict, run_dir, logging, plugin_records)
+        except (OSError, ValueError) as err:
+            code = fault_exit(err)
+            if code is None:
+                raise
+            raise SystemExit(code) from None  # not an Exception: submitit records no result
+
+    def _train(self, cfg_dict: dict[str, Any], run_dir: str, logging: dict[str, Any] | None,
+               plugin_records: list[dict[str, str]] | None) -> dict[str, Any]:
         plugins.ensure(plugin_records or [])  # first: the run's tasks and methods are a plugin's
         cfg = RunConfig.model_validate(cfg_dict)
         sinks = LoggingConfig.model_validate(logging) if logging is not None else None
@@ -275,9 +289,10 @@ def squeue_states(job_ids: Sequence[str]) -> dict[str, str] | None:
 def wait_for(submitted: list[tuple[RunConfig, Any]], poll_s: float = 5.0, grace_s: float = 60.0) -> int:
     """Block until every job has ended; print each run's outcome; 1 if any failed.
 
-    A job has ended when submitit's result file exists (success or a Python error), or when SLURM
-    reports it finished, or no longer knows it, for ``grace_s`` without one (killed: OOM, node
-    failure, cancelled). A requeued job keeps its id and is PENDING meanwhile, so waiting goes on.
+    A job has ended when submitit's result file exists (success or a Python error), when SLURM
+    reports it failed and its log ends with an ``error:`` line (a damaged file or a refused write:
+    that line is the outcome), or when SLURM reports it finished, or no longer knows it, for
+    ``grace_s`` without a result (killed: OOM, node failure, cancelled). A requeued job keeps its id and is PENDING meanwhile, so waiting goes on.
     """
     pending = {job.job_id: (cfg, job) for cfg, job in submitted}
     gone_since: dict[str, float] = {}
@@ -300,16 +315,28 @@ def wait_for(submitted: list[tuple[RunConfig, Any]], poll_s: float = 5.0, grace_
             state = states.get(job_id)
             if state is None or state in _TERMINAL:
                 first = gone_since.setdefault(job_id, time.monotonic())
-                if time.monotonic() - first > grace_s:
+                said = job_error(job.paths.stderr) if state == "FAILED" else None
+                if said or time.monotonic() - first > grace_s:
                     del pending[job_id]
                     failed += 1
                     print(f"{cfg.run_id}: FAILED: job {job_id} ended ({state or 'unknown to squeue'}) "
-                          f"without a result; see {job.paths.stderr}", file=sys.stderr)
+                          + (f"with {said}" if said else f"without a result; see {job.paths.stderr}"),
+                          file=sys.stderr)
             else:
                 gone_since.pop(job_id, None)
         if pending:
             time.sleep(poll_s)
     return 1 if failed else 0
+
+
+def job_error(log: str | os.PathLike[str]) -> str | None:
+    """The ``error:`` line a job ended with (:meth:`TrainJob.__call__`), if its log has one: such
+    a job leaves no result file, and waiting out the grace period would tell nothing more."""
+    try:
+        lines = Path(log).read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    return next((line for line in reversed(lines) if line.startswith("error: ")), None)
 
 
 def _freeze(params: dict[str, Any]) -> tuple:
