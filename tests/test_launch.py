@@ -167,6 +167,27 @@ def test_train_job_is_idempotent_and_requeues_itself(tmp_path):
     assert delayed.function is job and delayed.args == (cfg.to_dict(), run_dir)
 
 
+def test_train_job_ends_a_damaged_file_with_one_line_and_the_commands_exit_code(tmp_path, capsys):
+    """In a SLURM job, as from ``m3l.run``: the file, the fault and the fix in one line, exit 4,
+    no traceback (submitit would print one for an exception); the rerun after the fix completes."""
+    cfg = fake_spec().runs()[0]
+    run_dir = cfg.run_dir(tmp_path)
+    TrainJob()(cfg.to_dict(), str(run_dir))
+    log = run_dir / "train_log.csv"
+    good = log.read_text()
+    lines = good.splitlines(keepends=True)
+    log.write_text(lines[0] + "64,garbage\n")
+    (run_dir / "done.json").unlink()
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        TrainJob()(cfg.to_dict(), str(run_dir))
+    said = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error:")]
+    assert exit_.value.code == 4
+    assert len(said) == 1 and "train_log.csv, line 2" in said[0] and "delete or repair that row" in said[0], said
+    log.write_text(good)
+    assert TrainJob()(cfg.to_dict(), str(run_dir))["env_steps"] == 128
+
+
 HOLD = textwrap.dedent("""
     import sys, time
     from m3l.runs.lock import run_lock
@@ -305,11 +326,13 @@ class WaitJob:
 def test_wait_for_reports_finished_failed_and_vanished_jobs(tmp_path, monkeypatch, capsys):
     """Without sacct: a result file ends a job; a job SLURM no longer knows, without one, failed;
     a requeued (PENDING) job is waited for; a failing squeue never fails a job by itself."""
-    cfgs = fake_spec().runs()[:4]
-    ok, err, gone, requeued = (WaitJob(tmp_path, j, o) for j, o in (
-        ("1_0", {"env_steps": 128}), ("1_1", RuntimeError("boom")), ("1_2", None), ("1_3", {"env_steps": 128})))
+    cfgs = [*fake_spec().runs()[:4], fake_spec(total_steps=256).runs()[0]]
+    ok, err, gone, requeued, full = (WaitJob(tmp_path, j, o) for j, o in (
+        ("1_0", {"env_steps": 128}), ("1_1", RuntimeError("boom")), ("1_2", None), ("1_3", {"env_steps": 128}),
+        ("1_4", None)))
     for job in (ok, err):
         job.paths.result_pickle.write_bytes(b"")
+    full.paths.stderr.write_text("m3l: ...\nerror: cannot write /r/step_96.pt: No space left on device\n")
     calls = {"n": 0}
 
     def states(ids):
@@ -318,12 +341,15 @@ def test_wait_for_reports_finished_failed_and_vanished_jobs(tmp_path, monkeypatc
             return None  # squeue hiccup
         if calls["n"] == 3:
             requeued.paths.result_pickle.write_bytes(b"")  # the requeued job finishes later
-        return {"1_3": "PENDING"}
+        return {"1_3": "PENDING", "1_4": "FAILED"}
 
     monkeypatch.setattr(launch, "squeue_states", states)
-    code = launch.wait_for(list(zip(cfgs, (ok, err, gone, requeued), strict=True)), poll_s=0.01, grace_s=0.05)
+    code = launch.wait_for(list(zip(cfgs, (ok, err, gone, requeued, full), strict=True)), poll_s=0.01,
+                           grace_s=0.05)
     out = capsys.readouterr().err
     assert code == 1
     assert f"{cfgs[0].run_id}: finished at 128" in out and f"{cfgs[3].run_id}: finished at 128" in out
     assert f"{cfgs[1].run_id}: FAILED in job 1_1: RuntimeError: boom" in out
     assert f"{cfgs[2].run_id}: FAILED: job 1_2 ended (unknown to squeue)" in out
+    # a job that ended on its one error line (TrainJob) leaves no result: that line is the outcome
+    assert f"{cfgs[4].run_id}: FAILED: job 1_4 ended (FAILED) with error: cannot write /r/step_96.pt" in out
