@@ -77,7 +77,7 @@ def ended(cluster: Cluster, job_id: str, restarts: int = 0) -> dict[str, str]:
 
 def job_log(tree: ft.Tree, job_id: str) -> str:
     """The job's stderr (submitit's ``JOBID_0_log.err``): what the user reads after the job."""
-    logs = sorted((tree.results / "faults" / "slurm").glob(f"{job_id}*/*_log.err"))
+    logs = sorted((tree.results / "faults" / "slurm" / job_id).glob("*_log.err"))  # submitit's folder: %j
     return "".join(p.read_text(errors="replace") for p in logs)
 
 
