@@ -565,8 +565,11 @@ def dag_two_invocations(tree: Tree) -> Outcome:
     second = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     said = (second.stdout + second.stderr).strip()
     first_out, _ = first.communicate(timeout=1200)
-    refused = second.returncode != 0 and "Directory cannot be locked" in said and first.returncode == 0
-    line = next((x for x in said.splitlines() if "cannot be locked" in x), said[-200:])
+    # Snakemake refuses in one of two ways, by how far the first got: its lock, or (once the first
+    # has started a job) the outputs that job marked incomplete. Either way nothing is touched.
+    refusals = ("Directory cannot be locked", "Incomplete files")
+    refused = second.returncode != 0 and any(r in said for r in refusals) and first.returncode == 0
+    line = next((x for x in said.splitlines() if "cannot be locked" in x or "Incomplete files" in x), said[-200:])
     lost = lost_training(tree) + lost_eval(tree) + lost_tables(tree) if first.returncode == 0 else 1
     return Outcome("two processes at once", "DAG", False, refused, lost, line)
 
