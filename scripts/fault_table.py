@@ -51,6 +51,7 @@ register_fake_tasks()
 sys.modules.setdefault("fault_table", sys.modules[__name__])  # one module when run as a script too
 
 from m3l import atomic  # noqa: E402
+from m3l.evaluation import evaluate as evaluate_command  # noqa: E402
 from m3l.figures import report as report_command  # noqa: E402
 from m3l.run import main as run_command  # noqa: E402
 from m3l.runs import trainlog  # noqa: E402
@@ -107,6 +108,10 @@ class Tree:
 
     def evaluate(self, *extra: str) -> tuple[int, str]:
         return cli(run_command, [str(self.spec), "--stage", "eval", "--results-root", str(self.results), *extra])
+
+    def videos(self) -> tuple[int, str]:
+        """One MP4 per evaluated checkpoint and condition (``m3l.evaluate --video 1``)."""
+        return cli(evaluate_command.main, [str(self.spec), "--results-root", str(self.results), "--video", "1"])
 
     def report(self, stage: str) -> tuple[int, str]:
         return cli(report_command.main, [str(self.spec), "--results-root", str(self.results),
@@ -169,6 +174,10 @@ def lost_eval(tree: Tree) -> int:
         return abs(expected - len(pd.read_csv(tree.run.eval_csv)))
     except (OSError, ValueError):
         return expected
+
+
+def lost_videos(tree: Tree) -> int:
+    return abs(2 * 2 - len(list(tree.run.path.glob("videos/step_*/*.mp4"))))  # checkpoints x conditions
 
 
 def lost_tables(tree: Tree) -> int:
@@ -589,6 +598,7 @@ def killed_in_write(stage: str, name: str, moment: str) -> Callable[[Tree], Outc
         command, whole, argv = {
             "train": (tree.train, lost_training, ["run", str(tree.spec), "--no-progress"]),
             "evaluate": (tree.evaluate, lost_eval, ["run", str(tree.spec), "--stage", "eval"]),
+            "videos": (tree.videos, lost_videos, ["evaluate", str(tree.spec), "--video", "1"]),
             "aggregate": (lambda: tree.report("aggregate"), lost_tables,
                           ["report", str(tree.spec), "--stage", "aggregate"]),
             "figures": (lambda: tree.report("figures"), lost_tables,
@@ -604,7 +614,8 @@ def killed_in_write(stage: str, name: str, moment: str) -> Callable[[Tree], Outc
         env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1", "M3L_KILL_IN_WRITE": f"{name}:{moment}"}
         first = subprocess.run([sys.executable, str(REPO / "tests" / "kill_in_write.py"), *argv,
                                 "--results-root", str(tree.results)], env=env, capture_output=True, timeout=600)
-        out = survives(tree, f"SIGKILL inside a write ({moment.replace('_', ' ')})", stage, command, whole)
+        out = survives(tree, f"SIGKILL inside a write ({moment.replace('_', ' ')})",
+                       "evaluate" if stage == "videos" else stage, command, whole)
         out.survived &= first.returncode == -signal.SIGKILL and not leftovers(tree)
         out.said = f"{name}: " + ("killed" if first.returncode == -signal.SIGKILL else f"exit {first.returncode}") \
             + (f"; left {[p.name for p in leftovers(tree)]}" if leftovers(tree) else "; nothing left behind")
@@ -655,13 +666,15 @@ def real_disk_full(stage: str, leave: int, *needles: str) -> Callable[[Tree], Ou
         with on_full_tmpfs(tree, leave) as (full, filler):
             command, whole = {
                 "train": (full.train, lost_training), "evaluate": (full.evaluate, lost_eval),
+                "videos": (full.videos, lost_videos),
                 "aggregate": (lambda: full.report("aggregate"), lost_tables),
                 "figures": (lambda: full.report("figures"), lost_tables)}[stage]
             if stage == "evaluate":
                 full.run.eval_csv.unlink()
             elif stage == "aggregate":
                 (full.tables / "summary.csv").unlink()
-            out = diagnosed(full, "ENOSPC, a real full tmpfs", stage, command, whole,
+            out = diagnosed(full, "ENOSPC, a real full tmpfs", "evaluate" if stage == "videos" else stage,
+                            command, whole,
                             "No space left on device", *needles, fix=filler.unlink)
             out.said = out.said.replace(str(full.root), str(tree.root))
             return out
@@ -690,10 +703,11 @@ INJECTIONS: list[Callable[[Tree], Outcome]] = [
     dag_two_invocations,
     real_disk_full("train", 0, "free on"), real_disk_full("train", 64 * 1024, "step_96.pt", "needed"),
     real_disk_full("evaluate", 0, "free on"), real_disk_full("aggregate", 0, "free on"),
-    real_disk_full("figures", 0, "free on"),
+    real_disk_full("figures", 0, "free on"), real_disk_full("videos", 0, "test_ep0.mp4", "free on"),
     killed_in_write("train", "train_log.csv@96", "mid"),
     *(killed_in_write("train", n, m) for n in ("step_96.pt", "done.json") for m in ("mid", "before_rename")),
     *(killed_in_write("evaluate", n, m) for n in ("eval.csv", "eval.json") for m in ("mid", "before_rename")),
+    killed_in_write("videos", "test_ep0.mp4", "before_rename"),
     killed_in_write("aggregate", "summary.csv", "mid"), killed_in_write("figures", "learning_curves.pdf", "mid"),
 ]
 
@@ -702,13 +716,14 @@ NOT_COVERED = [
     "same files are read and written the same way, but no fault is injected through Snakemake's "
     "machinery. The SLURM column's jobs are the submitit launcher's (`--launcher slurm`); the "
     "Snakemake profile's SLURM jobs run `m3l.run --run ID`, the train column's command",
-    "a SIGKILL inside an MP4 video's or a TensorBoard event file's write (inside every other write "
-    "path it is a row: a wrapper process SIGKILLs itself there, tests/kill_in_write.py; in a SLURM "
-    "job, inside a checkpoint write made to hang half-way)",
+    "a SIGKILL inside a TensorBoard event file's write, and inside an MP4 video's encoding other "
+    "than at its rename (inside every other write path it is a row: a wrapper process SIGKILLs "
+    "itself there, tests/kill_in_write.py; in a SLURM job, inside a checkpoint write made to hang "
+    "half-way)",
     "a real full file system inside a SLURM job: there ENOSPC is injected as the OSError the "
     "kernel returns, by the job's own Python (tests/slurm/hook/sitecustomize.py); outside SLURM a "
     "real full tmpfs covers train_log.csv, checkpoints, TensorBoard's event files, eval rows, "
-    "tables and figures (its rows need a tmpfs mount, so root); MP4 videos are not covered",
+    "tables, figures and MP4 videos (its rows need a tmpfs mount, so root)",
     "stale locks across hosts rest on flock over the shared file system: NFS needs its lock "
     "manager for a lock to exclude a process on another node (the test cluster has one node and "
     "a local disk)",
@@ -754,7 +769,7 @@ def run_all(names: list[str] | None = None, log: Callable[[str], None] = print) 
     return out
 
 
-FILE_NAME = re.compile(r"[\w.-]+\.(?:csv|json|yaml|pt|md|png|pdf)\b")
+FILE_NAME = re.compile(r"[\w.-]+\.(?:csv|json|yaml|pt|md|png|pdf|mp4)\b")
 
 
 def table(outcomes: list[Outcome]) -> str:

@@ -1,6 +1,6 @@
 """A harness command (``run`` or ``report``) that SIGKILLs itself inside one write, for the fault table.
 
-    M3L_KILL_IN_WRITE=NAME:MOMENT python tests/kill_in_write.py run|report ARGS...
+    M3L_KILL_IN_WRITE=NAME:MOMENT python tests/kill_in_write.py run|evaluate|report ARGS...
 
 NAME is a file name (``step_96.pt``, ``eval.csv``...) or ``train_log.csv@STEP`` (the row of that
 step); MOMENT is ``mid`` (half of the bytes of the write are out) or ``before_rename`` (the temp
@@ -76,6 +76,8 @@ if MOMENT == "before_rename":
 if __name__ == "__main__":
     if sys.argv[1] == "run":
         from m3l.run import main
+    elif sys.argv[1] == "evaluate":
+        from m3l.evaluation.evaluate import main
     else:
         from m3l.figures.report import main
     sys.exit(main(sys.argv[2:]))

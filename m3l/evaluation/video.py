@@ -16,13 +16,16 @@ that the ``imageio-ffmpeg`` wheel ships: headless, nothing to install on the sys
 
 from __future__ import annotations
 
+import errno
+import os
+import shutil
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from m3l.atomic import atomic_path
+from m3l.atomic import atomic_path, write_error
 from m3l.evaluation.episode import Episode
 
 SCALE = 4  # 64x64 camera -> 256x256; 32x32 taxels -> 128x128
@@ -124,14 +127,33 @@ def write_mp4(path: str | Path, frames: Iterable[np.ndarray], fps: int = FPS) ->
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path, suffix=".mp4") as tmp:
-        writer = imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
-                                    pixelformat="yuv420p", macro_block_size=16, ffmpeg_log_level="error")
         try:
-            for frame in frames:
-                writer.append_data(frame)
-        finally:
-            writer.close()
+            writer = imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
+                                        pixelformat="yuv420p", macro_block_size=16, ffmpeg_log_level="error")
+            try:
+                for frame in frames:
+                    writer.append_data(frame)
+            finally:
+                writer.close()
+        except (OSError, RuntimeError) as err:
+            if write_error(err) is None and _disk_full(tmp):
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp)) from err
+            raise
     return path
+
+
+FULL_BELOW = 2**20  # bytes: less than this left when the encoder failed means the disk stopped it
+
+
+def _disk_full(tmp: Path) -> bool:
+    """Whether an encoder failure was the disk's: ffmpeg says "No space left on device" only on its
+    own stderr, and Python sees a broken pipe or a bad exit; what is left on the file system (with
+    the partial video still on it) tells the two apart, so that a full disk ends the command with
+    the harness's one line (path, free space, fix) like every other write."""
+    try:
+        return shutil.disk_usage(tmp.parent).free < FULL_BELOW
+    except OSError:
+        return False
 
 
 def read_mp4(path: str | Path) -> np.ndarray:
