@@ -590,6 +590,16 @@ def leftovers(tree: Tree) -> list[Path]:
     return sorted(tree.root.rglob(".*.tmp.*"))
 
 
+def tensorboard_steps(tree: Tree) -> list[int]:
+    """The steps of the run's return curve as TensorBoard reads its event files (a torn record
+    included), duplicates kept: a resume's purge marker must leave each step once."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: PLC0415
+
+    accumulator = EventAccumulator(str(tree.run.path), size_guidance={"scalars": 0})  # the files in order
+    accumulator.Reload()
+    return sorted(e.step for e in accumulator.Scalars("time/iterations"))
+
+
 def killed_in_write(stage: str, name: str, moment: str) -> Callable[[Tree], Outcome]:
     """The stage's command, in its own process, SIGKILLed inside one write of ``name``: with half
     of its bytes out (``mid``) or with the temp file whole before its rename (``before_rename``);
@@ -617,6 +627,8 @@ def killed_in_write(stage: str, name: str, moment: str) -> Callable[[Tree], Outc
         out = survives(tree, f"SIGKILL inside a write ({moment.replace('_', ' ')})",
                        "evaluate" if stage == "videos" else stage, command, whole)
         out.survived &= first.returncode == -signal.SIGKILL and not leftovers(tree)
+        if name.startswith("events.out.tfevents"):  # the curve TensorBoard reads is whole, once
+            out.survived &= tensorboard_steps(tree) == STEPS
         out.said = f"{name}: " + ("killed" if first.returncode == -signal.SIGKILL else f"exit {first.returncode}") \
             + (f"; left {[p.name for p in leftovers(tree)]}" if leftovers(tree) else "; nothing left behind")
         return out
@@ -704,7 +716,7 @@ INJECTIONS: list[Callable[[Tree], Outcome]] = [
     real_disk_full("train", 0, "free on"), real_disk_full("train", 64 * 1024, "step_96.pt", "needed"),
     real_disk_full("evaluate", 0, "free on"), real_disk_full("aggregate", 0, "free on"),
     real_disk_full("figures", 0, "free on"), real_disk_full("videos", 0, "test_ep0.mp4", "free on"),
-    killed_in_write("train", "train_log.csv@96", "mid"),
+    killed_in_write("train", "train_log.csv@96", "mid"), killed_in_write("train", "events.out.tfevents@3", "mid"),
     *(killed_in_write("train", n, m) for n in ("step_96.pt", "done.json") for m in ("mid", "before_rename")),
     *(killed_in_write("evaluate", n, m) for n in ("eval.csv", "eval.json") for m in ("mid", "before_rename")),
     killed_in_write("videos", "test_ep0.mp4", "before_rename"),
@@ -716,8 +728,7 @@ NOT_COVERED = [
     "same files are read and written the same way, but no fault is injected through Snakemake's "
     "machinery. The SLURM column's jobs are the submitit launcher's (`--launcher slurm`); the "
     "Snakemake profile's SLURM jobs run `m3l.run --run ID`, the train column's command",
-    "a SIGKILL inside a TensorBoard event file's write, and inside an MP4 video's encoding other "
-    "than at its rename (inside every other write path it is a row: a wrapper process SIGKILLs "
+    "a SIGKILL inside an MP4 video's encoding other than at its rename (inside every other write path it is a row: a wrapper process SIGKILLs "
     "itself there, tests/kill_in_write.py; in a SLURM job, inside a checkpoint write made to hang "
     "half-way)",
     "a real full file system inside a SLURM job: there ENOSPC is injected as the OSError the "

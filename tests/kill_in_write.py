@@ -2,8 +2,8 @@
 
     M3L_KILL_IN_WRITE=NAME:MOMENT python tests/kill_in_write.py run|evaluate|report ARGS...
 
-NAME is a file name (``step_96.pt``, ``eval.csv``...) or ``train_log.csv@STEP`` (the row of that
-step); MOMENT is ``mid`` (half of the bytes of the write are out) or ``before_rename`` (the temp
+NAME is a file name (``step_96.pt``, ``eval.csv``...), ``train_log.csv@STEP`` (the row of that
+step) or ``events.out.tfevents@K`` (TensorBoard's K-th append to its event file); MOMENT is ``mid`` (half of the bytes of the write are out) or ``before_rename`` (the temp
 file is whole and fsynced, the rename has not happened). What a node failure or the OOM killer
 leaves at that instant is then on disk, exactly, rather than planted by hand.
 """
@@ -63,6 +63,21 @@ def opener(real_open=builtins.open):
 
 
 atomic.open = trainlog.open = opener()
+if NAME.startswith("events.out.tfevents@"):
+    import types
+
+    from tensorboard.compat.tensorflow_stub.io import gfile
+
+    appends = {"left": int(NAME.split("@")[1])}
+
+    def events_open(path, mode="r", *args, **kwargs):
+        if os.path.basename(os.fsdecode(path)).startswith("events.out.tfevents") and mode == "ab":
+            appends["left"] -= 1
+            if appends["left"] == 0:
+                return io.BufferedWriter(HalfThenDie(path, "a", lambda data: True))
+        return io.open(path, mode, *args, **kwargs)
+
+    gfile.io = types.SimpleNamespace(open=events_open)  # TensorBoard's own file access only
 if MOMENT == "before_rename":
     real_replace = os.replace
 
