@@ -43,8 +43,10 @@ RUN = [sys.executable, "-m", "m3l.run"]
 
 SMOKE_TRAIN = {"n_envs": 1, "rollout": 64, "batch_size": 32, "n_epochs": 1, "total_steps": 128,
                "checkpoint_every": 64, "torch_threads": 1}
-# A dummy vec env (no worker processes) and 8x8 pads: a job is one process on one core.
-SMOKE_ENV = {"pad_resolution": 8, "vec_env": "dummy", "max_episode_steps": 50}
+# A dummy vec env (no worker processes) and 8x8 pads: a job is one process on one core. The fast
+# look: these jobs test SLURM's machinery, and the release's two shadow passes would make the
+# requeue test's 2,048 steps minutes longer on a CPU rasteriser.
+SMOKE_ENV = {"pad_resolution": 8, "vec_env": "dummy", "max_episode_steps": 50, "kwargs": {"look": "fast"}}
 TEST_SLURM = {"gpus": 0, "cpus_per_task": 1, "mem_gb": 2.0, "time_min": 15, "signal_delay_s": 60}
 
 
