@@ -368,7 +368,9 @@ def test_the_estimate_is_within_a_factor_2_of_a_measured_run(tmp_path):
         "experiment": "tiny", "tasks": ["insertion"], "methods": ["m3l"], "seeds": [0],
         "train": {"n_envs": 2, "rollout": 128, "batch_size": 64, "n_epochs": 2, "total_steps": 1024,
                   "checkpoint_every": 512, "torch_threads": 1},
-        "model": TINY_MODEL, "env": {"pad_resolution": 8, "max_episode_steps": 50}}))
+        # the fast look (calibration keys on it like any env kwarg): the release's shadow passes
+        # would make both the calibration and the run minutes longer on a CPU rasteriser
+        "model": TINY_MODEL, "env": {"pad_resolution": 8, "max_episode_steps": 50, "kwargs": {"look": "fast"}}}))
     cal_dir = tmp_path / "calibration"
     out = subprocess.run([sys.executable, "-m", "m3l.calibrate", str(spec), "--seconds", "2", "--calibration-dir",
                           str(cal_dir)], env=ENV, capture_output=True, text=True, timeout=600, check=False)

@@ -69,9 +69,11 @@ def _assert_same_run(a, b) -> None:
     assert final_a["envs"]["returns"].tolist() == final_b["envs"]["returns"].tolist()
 
 
+# Insertion on its fast look: a replay restores physics, and the frames follow from it in either
+# look; the release's two shadow passes would only double this test's time.
 CASES = {  # task, vec env, total steps, episode length, env options
     "fake-subprocess": ("fake", "subproc", 448, 25, {}),
-    "insertion": ("insertion", "dummy", 384, 40, {"pad_resolution": 8}),
+    "insertion": ("insertion", "dummy", 384, 40, {"pad_resolution": 8, "kwargs": {"look": "fast"}}),
     "hand": ("hand", "dummy", 384, 40, {}),
     "door": ("door", "dummy", 384, 40, {"pad_resolution": 8}),
 }

@@ -66,7 +66,9 @@ def test_smoke_training_on_insertion(tmp_path):
         "experiment": "smoke", "tasks": ["insertion"], "methods": ["m3l"], "seeds": [0],
         "train": {"n_envs": 2, "rollout": 256, "batch_size": 64, "n_epochs": 1, "total_steps": 2048,
                   "checkpoint_every": 1024, "torch_threads": 1},
-        "model": TINY_MODEL, "env": {"pad_resolution": 8},
+        # the fast look: this checks the trainer's plumbing on the real env; the release's two
+        # shadow passes would make its 2,048 frames minutes dearer on a CPU rasteriser
+        "model": TINY_MODEL, "env": {"pad_resolution": 8, "kwargs": {"look": "fast"}},
     })
     cfg = spec.runs()[0]
     run_dir = cfg.run_dir(tmp_path)
