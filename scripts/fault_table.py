@@ -627,10 +627,13 @@ def killed_in_write(stage: str, name: str, moment: str) -> Callable[[Tree], Outc
         out = survives(tree, f"SIGKILL inside a write ({moment.replace('_', ' ')})",
                        "evaluate" if stage == "videos" else stage, command, whole)
         out.survived &= first.returncode == -signal.SIGKILL and not leftovers(tree)
-        if name.startswith("events.out.tfevents"):  # the curve TensorBoard reads is whole, once
-            out.survived &= tensorboard_steps(tree) == STEPS
         out.said = f"{name}: " + ("killed" if first.returncode == -signal.SIGKILL else f"exit {first.returncode}") \
             + (f"; left {[p.name for p in leftovers(tree)]}" if leftovers(tree) else "; nothing left behind")
+        if name.startswith("events.out.tfevents"):  # the curve TensorBoard reads is whole, once
+            steps = tensorboard_steps(tree)
+            out.survived &= steps == STEPS
+            if steps != STEPS:
+                out.said += f"; TensorBoard reads steps {steps}"
         return out
 
     inject.__name__ = f"{stage}_killed_in_write_{name.replace('@', '_').replace('.', '_')}_{moment}"
@@ -716,7 +719,7 @@ INJECTIONS: list[Callable[[Tree], Outcome]] = [
     real_disk_full("train", 0, "free on"), real_disk_full("train", 64 * 1024, "step_96.pt", "needed"),
     real_disk_full("evaluate", 0, "free on"), real_disk_full("aggregate", 0, "free on"),
     real_disk_full("figures", 0, "free on"), real_disk_full("videos", 0, "test_ep0.mp4", "free on"),
-    killed_in_write("train", "train_log.csv@96", "mid"), killed_in_write("train", "events.out.tfevents@3", "mid"),
+    killed_in_write("train", "train_log.csv@96", "mid"), killed_in_write("train", "events.out.tfevents@96", "mid"),
     *(killed_in_write("train", n, m) for n in ("step_96.pt", "done.json") for m in ("mid", "before_rename")),
     *(killed_in_write("evaluate", n, m) for n in ("eval.csv", "eval.json") for m in ("mid", "before_rename")),
     killed_in_write("videos", "test_ep0.mp4", "before_rename"),

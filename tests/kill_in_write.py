@@ -3,7 +3,8 @@
     M3L_KILL_IN_WRITE=NAME:MOMENT python tests/kill_in_write.py run|evaluate|report ARGS...
 
 NAME is a file name (``step_96.pt``, ``eval.csv``...), ``train_log.csv@STEP`` (the row of that
-step) or ``events.out.tfevents@K`` (TensorBoard's K-th append to its event file); MOMENT is ``mid`` (half of the bytes of the write are out) or ``before_rename`` (the temp
+step) or ``events.out.tfevents@STEP`` (TensorBoard's first append to its event file once the row
+of that step is logged); MOMENT is ``mid`` (half of the bytes of the write are out) or ``before_rename`` (the temp
 file is whole and fsynced, the rename has not happened). What a node failure or the OOM killer
 leaves at that instant is then on disk, exactly, rather than planted by hand.
 """
@@ -68,13 +69,18 @@ if NAME.startswith("events.out.tfevents@"):
 
     from tensorboard.compat.tensorflow_stub.io import gfile
 
-    appends = {"left": int(NAME.split("@")[1])}
+    after_row = NAME.split("@")[1] + ","
+
+    def logged(folder: str) -> bool:
+        log = os.path.join(folder, "train_log.csv")
+        with open(log) as f:
+            return any(line.startswith(after_row) for line in f)
 
     def events_open(path, mode="r", *args, **kwargs):
-        if os.path.basename(os.fsdecode(path)).startswith("events.out.tfevents") and mode == "ab":
-            appends["left"] -= 1
-            if appends["left"] == 0:
-                return io.BufferedWriter(HalfThenDie(path, "a", lambda data: True))
+        path = os.fsdecode(path)
+        if os.path.basename(path).startswith("events.out.tfevents") and mode == "ab" \
+                and logged(os.path.dirname(path)):  # the first append once that step's row is out
+            return io.BufferedWriter(HalfThenDie(path, "a", lambda data: True))
         return io.open(path, mode, *args, **kwargs)
 
     gfile.io = types.SimpleNamespace(open=events_open)  # TensorBoard's own file access only

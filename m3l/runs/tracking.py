@@ -26,6 +26,7 @@ import hashlib
 import math
 import os
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -59,6 +60,7 @@ class ResumableTensorBoardFormat(TensorBoardOutputFormat):
 
         self.folder = Path(folder)
         _quiet_event_writer_threads()  # first: the writer thread writes its first event at once
+        _wait_to_sort_last(Path(folder))
         with self._naming_the_folder():
             self.writer = SummaryWriter(log_dir=str(folder), purge_step=purge_step)
         self._is_closed = False
@@ -82,6 +84,19 @@ class ResumableTensorBoardFormat(TensorBoardOutputFormat):
             if exc.filename is None:
                 raise OSError(exc.errno, exc.strerror, str(self.folder)) from exc
             raise
+
+
+def _wait_to_sort_last(folder: Path) -> None:
+    """TensorBoard reads a run's event files in name order, and a name starts with the writer's
+    start time in whole seconds: a process resumed within the second its predecessor started (a
+    quick crash, a full disk at start-up) could sort before it, and the predecessor's purge marker,
+    read last, would then erase the resumed curve. Waiting out that second keeps this file last."""
+    stamps = [int(p.name.split(".")[3]) for p in folder.glob("events.out.tfevents.*")
+              if len(p.name.split(".")) > 4 and p.name.split(".")[3].isdigit()]
+    if stamps:
+        delay = max(stamps) + 1 - time.time()
+        if delay > 0:
+            time.sleep(delay)
 
 
 def _quiet_event_writer_threads() -> None:
