@@ -23,6 +23,7 @@ import argparse
 import contextlib
 import errno
 import fcntl
+import functools
 import io
 import os
 import re
@@ -583,6 +584,36 @@ def dag_two_invocations(tree: Tree) -> Outcome:
     return Outcome("two processes at once", "DAG", False, refused, lost, line)
 
 
+# --- one stage, by name (the real-disk and kill-inside-a-write rows) ----------------------------------
+
+TABLE_STAGE = {"videos": "evaluate"}  # the column a row is counted in, where it differs from its stage
+
+
+def stage_command(tree: Tree, stage: str) -> tuple[Callable[[], tuple[int, str]], Callable[[Tree], int], list[str]]:
+    """A stage's command on ``tree`` (run in this process), what it must leave whole, and its
+    arguments for another process (tests/kill_in_write.py's first argument names the command)."""
+    spec = str(tree.spec)
+    return {
+        "train": (tree.train, lost_training, ["run", spec, "--no-progress"]),
+        "evaluate": (tree.evaluate, lost_eval, ["run", spec, "--stage", "eval"]),
+        "videos": (tree.videos, lost_videos, ["evaluate", spec, "--video", "1"]),
+        "aggregate": (lambda: tree.report("aggregate"), lost_tables, ["report", spec, "--stage", "aggregate"]),
+        "figures": (lambda: tree.report("figures"), lost_tables,
+                    ["report", spec, "--stage", "figures", "--figures-dir", str(tree.root / "figures")]),
+    }[stage]
+
+
+def undo(tree: Tree, stage: str, table: str = "summary.csv") -> None:
+    """Take back what ``stage`` made, so that its command has its writes to do again."""
+    if stage == "train":
+        tree.unfinish()
+    elif stage == "evaluate":
+        tree.run.eval_csv.unlink()
+        tree.run.eval_json.unlink()
+    elif stage == "aggregate":
+        (tree.tables / table).unlink()
+
+
 # --- a kill inside a write ----------------------------------------------------------------------------
 
 def leftovers(tree: Tree) -> list[Path]:
@@ -605,27 +636,13 @@ def killed_in_write(stage: str, name: str, moment: str) -> Callable[[Tree], Outc
     of its bytes out (``mid``) or with the temp file whole before its rename (``before_rename``);
     then the same command again here. What the kill left must cost nothing and stay nowhere."""
     def inject(tree: Tree) -> Outcome:
-        command, whole, argv = {
-            "train": (tree.train, lost_training, ["run", str(tree.spec), "--no-progress"]),
-            "evaluate": (tree.evaluate, lost_eval, ["run", str(tree.spec), "--stage", "eval"]),
-            "videos": (tree.videos, lost_videos, ["evaluate", str(tree.spec), "--video", "1"]),
-            "aggregate": (lambda: tree.report("aggregate"), lost_tables,
-                          ["report", str(tree.spec), "--stage", "aggregate"]),
-            "figures": (lambda: tree.report("figures"), lost_tables,
-                        ["report", str(tree.spec), "--stage", "figures", "--figures-dir", str(tree.root / "figures")]),
-        }[stage]
-        if stage == "train":
-            tree.unfinish()
-        elif stage == "evaluate":
-            tree.run.eval_csv.unlink()
-            tree.run.eval_json.unlink()
-        elif stage == "aggregate":
-            (tree.tables / name).unlink()
+        command, whole, argv = stage_command(tree, stage)
+        undo(tree, stage, name)
         env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1", "M3L_KILL_IN_WRITE": f"{name}:{moment}"}
         first = subprocess.run([sys.executable, str(REPO / "tests" / "kill_in_write.py"), *argv,
                                 "--results-root", str(tree.results)], env=env, capture_output=True, timeout=600)
         out = survives(tree, f"SIGKILL inside a write ({moment.replace('_', ' ')})",
-                       "evaluate" if stage == "videos" else stage, command, whole)
+                       TABLE_STAGE.get(stage, stage), command, whole)
         out.survived &= first.returncode == -signal.SIGKILL and not leftovers(tree)
         out.said = f"{name}: " + ("killed" if first.returncode == -signal.SIGKILL else f"exit {first.returncode}") \
             + (f"; left {[p.name for p in leftovers(tree)]}" if leftovers(tree) else "; nothing left behind")
@@ -642,6 +659,7 @@ def killed_in_write(stage: str, name: str, moment: str) -> Callable[[Tree], Outc
 
 # --- a real full file system -----------------------------------------------------------------------
 
+@functools.cache
 def tmpfs_mountable() -> bool:
     """Whether this process may mount a tmpfs (root or CAP_SYS_ADMIN): the real-disk rows need one;
     elsewhere they are left out of the table and their tests skip."""
@@ -676,20 +694,10 @@ def real_disk_full(stage: str, leave: int, *needles: str) -> Callable[[Tree], Ou
     """The stage's command on a file system that really is full (a tmpfs with ``leave`` bytes
     free): every write path, TensorBoard's event files included, meets the kernel's ENOSPC."""
     def inject(tree: Tree) -> Outcome:
-        if stage == "train":
-            tree.unfinish()
+        undo(tree, stage)
         with on_full_tmpfs(tree, leave) as (full, filler):
-            command, whole = {
-                "train": (full.train, lost_training), "evaluate": (full.evaluate, lost_eval),
-                "videos": (full.videos, lost_videos),
-                "aggregate": (lambda: full.report("aggregate"), lost_tables),
-                "figures": (lambda: full.report("figures"), lost_tables)}[stage]
-            if stage == "evaluate":
-                full.run.eval_csv.unlink()
-            elif stage == "aggregate":
-                (full.tables / "summary.csv").unlink()
-            out = diagnosed(full, "ENOSPC, a real full tmpfs", "evaluate" if stage == "videos" else stage,
-                            command, whole,
+            command, whole, _ = stage_command(full, stage)
+            out = diagnosed(full, "ENOSPC, a real full tmpfs", TABLE_STAGE.get(stage, stage), command, whole,
                             "No space left on device", *needles, fix=filler.unlink)
             out.said = out.said.replace(str(full.root), str(tree.root))
             return out

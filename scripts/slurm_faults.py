@@ -160,19 +160,20 @@ def slurm_torn_log(tree: ft.Tree, cluster: Cluster) -> ft.Outcome:
     tree.unfinish()
     with open(tree.run.train_log, "a") as f:
         f.write("96,3,-4.1")  # the append of step 96 cut short by the job before
-    job_id = submit(tree, cluster)
-    fields = ended(cluster, job_id)
-    said = warning_said(job_log(tree, job_id), "dropped a torn last row")
-    ok = fields["JobState"] == "COMPLETED" and bool(said) and resumed_from(tree) == 64
-    return ft.Outcome("torn file", STAGE, ok, False, ft.lost_training(tree), said)
+    return resumed_past_torn_file(tree, cluster, "dropped a torn last row")
 
 
 def slurm_torn_checkpoint(tree: ft.Tree, cluster: Cluster) -> ft.Outcome:
     tree.unfinish(keep=3)
     ft.cut(tree.run.checkpoint_files()[-1])  # step_96.pt, half of it
+    return resumed_past_torn_file(tree, cluster, "skipping invalid checkpoint")
+
+
+def resumed_past_torn_file(tree: ft.Tree, cluster: Cluster, warning: str) -> ft.Outcome:
+    """A job over a torn file completes, resumed from step 64, and its log warns of the file."""
     job_id = submit(tree, cluster)
     fields = ended(cluster, job_id)
-    said = warning_said(job_log(tree, job_id), "skipping invalid checkpoint")
+    said = warning_said(job_log(tree, job_id), warning)
     ok = fields["JobState"] == "COMPLETED" and bool(said) and resumed_from(tree) == 64
     return ft.Outcome("torn file", STAGE, ok, False, ft.lost_training(tree), said)
 

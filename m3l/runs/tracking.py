@@ -91,8 +91,8 @@ def _wait_to_sort_last(folder: Path) -> None:
     start time in whole seconds: a process resumed within the second its predecessor started (a
     quick crash, a full disk at start-up) could sort before it, and the predecessor's purge marker,
     read last, would then erase the resumed curve. Waiting out that second keeps this file last."""
-    stamps = [int(p.name.split(".")[3]) for p in folder.glob("events.out.tfevents.*")
-              if len(p.name.split(".")) > 4 and p.name.split(".")[3].isdigit()]
+    names = (p.name.split(".") for p in folder.glob("events.out.tfevents.*"))  # ...tfevents.TIME.HOST...
+    stamps = [int(parts[3]) for parts in names if len(parts) > 4 and parts[3].isdigit()]
     if stamps:
         delay = max(stamps) + 1 - time.time()
         if delay > 0:
