@@ -30,12 +30,12 @@ TARGET = {"touch": 2.0, "vision_and_touch": 5.0, "reset_s": 0.3}
 def bench_insertion(steps: int, resets: int) -> None:
     """Every pad size x (touch, vision + touch in each look): the faithful look's cost is the ratio
     of its row to the ``fast`` row (docs/fidelity.md#rendering)."""
-    from m3l.envs.insertion import _GRASP_CACHE, CONDITION_PEGS, InsertionEnv
+    from m3l.envs.insertion import _GRASP_CACHE, CONDITION_PEGS, LOOKS, InsertionEnv
 
     print(machine_line())
-    print(f"{'pads':>5} {'state_type':>17} {'look':>8} {'steps/s':>8} {'x release':>9} {'target':>7} "
+    print(f"{'pads':>5} {'state_type':>17} {'look':>14} {'steps/s':>8} {'x release':>9} {'target':>7} "
           f"{'reset cold s':>12} {'reset warm ms':>13}")
-    rows = [("touch", "release"), ("vision_and_touch", "release"), ("vision_and_touch", "fast")]
+    rows = [("touch", "release"), *(("vision_and_touch", look) for look in LOOKS)]
     for pads in (32, 8):
         for state_type, look in rows:
             env = InsertionEnv(state_type=state_type, pad_resolution=pads, look=look)
@@ -55,12 +55,13 @@ def bench_insertion(steps: int, resets: int) -> None:
             ratio = rate / RELEASE[state_type]
             goal = f">={TARGET[state_type]:.0f}x" if pads == 32 else "-"
             look = look if state_type != "touch" else "-"
-            print(f"{pads:>5} {state_type:>17} {look:>8} {rate:8.1f} {ratio:8.1f}x {goal:>7} {cold:12.3f} "
+            print(f"{pads:>5} {state_type:>17} {look:>14} {rate:8.1f} {ratio:8.1f}x {goal:>7} {cold:12.3f} "
                   f"{warm * 1e3:13.2f}", flush=True)
     print(f"release reset: {RELEASE['reset_s']}-3.3 s (model rebuilt + 360 scripted grasp steps); "
           f"target <= {TARGET['reset_s']} s. 'cold' = first reset of a peg (grasp simulated once "
           f"and cached), 'warm' = every later reset. look 'release' (the default) renders the "
-          f"release's shadows, reflection and multisampling; 'fast' leaves them out.")
+          f"release's shadows, reflection and multisampling; 'coarse_shadows' draws the same with "
+          f"1024 shadow maps for MuJoCo's 4096; 'fast' leaves them out.")
 
 
 def bench_profile(steps: int) -> None:
@@ -69,12 +70,12 @@ def bench_profile(steps: int) -> None:
     narrow-phase collision. On a GPU node the frame moves to the GPU; physics is what stays."""
     import mujoco
 
-    from m3l.envs.insertion import ACTION_RANGES, SUBSTEPS, InsertionEnv
+    from m3l.envs.insertion import ACTION_RANGES, LOOKS, SUBSTEPS, InsertionEnv
 
     print(machine_line())
-    print(f"{'look':>8} {'physics ms':>10} {'of it narrow phase':>18} {'tactile ms':>10} {'render ms':>9} {'steps/s':>8}")
+    print(f"{'look':>14} {'physics ms':>10} {'of it narrow phase':>18} {'tactile ms':>10} {'render ms':>9} {'steps/s':>8}")
     lo, hi = ACTION_RANGES[:, 0], ACTION_RANGES[:, 1]
-    for look in ("release", "fast"):
+    for look in LOOKS:
         env = InsertionEnv(pad_resolution=32, look=look)
         env.reset(seed=0)
         m, d, rng = env.model, env.data, np.random.default_rng(0)
@@ -93,7 +94,7 @@ def bench_profile(steps: int) -> None:
         narrow = d.timer[int(mujoco.mjtTimer.mjTIMER_COL_NARROW)].duration / steps  # s per env step
         env.close()
         physics, tactile, render = seconds / steps * 1e3
-        print(f"{look:>8} {physics:10.2f} {narrow * 1e3:18.2f} {tactile:10.2f} {render:9.2f} "
+        print(f"{look:>14} {physics:10.2f} {narrow * 1e3:18.2f} {tactile:10.2f} {render:9.2f} "
               f"{steps / seconds.sum():8.1f}", flush=True)
 
 

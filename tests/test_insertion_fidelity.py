@@ -161,8 +161,24 @@ def test_fast_look_is_the_same_picture_without_the_costly_passes():
     assert overlap > 0.75, f"the peg sits elsewhere in the fast frame (IoU {overlap:.2f})"
     # MuJoCo lights the scene brighter in its shadow passes than without them (mean 118 vs 71)
     assert frames["fast"].mean() < frames["release"].mean() - 10, "the fast look has no shadow pass"
-    with pytest.raises(ValueError, match=r"look='pretty' is not valid; choose one of \['release', 'fast'\]"):
+    with pytest.raises(ValueError, match=r"look='pretty' is not valid; choose one of \['release', 'coarse_shadows', 'fast'\]"):
         InsertionEnv(state_type="vision", pad_resolution=4, look="pretty")
+
+
+def test_coarse_shadows_move_only_shadow_edges():
+    """``look="coarse_shadows"``: the release's passes with 1024 shadow maps for MuJoCo's 4096
+    (docs/fidelity.md#rendering: 99.5% of the pixels identical over 30 random steps, 3.6x cheaper
+    frames). At the reference state nearly every pixel must be the release look's own."""
+    frames, sizes = {}, {}
+    for look in ("release", "coarse_shadows"):
+        env = InsertionEnv(state_type="vision", pad_resolution=4, pegs=["square"], look=look)
+        frames[look] = reference_reset(env, "square30")["image"].astype(int)
+        sizes[look] = env.model.vis.quality.shadowsize
+        env.close()
+    assert sizes == {"release": 4096, "coarse_shadows": 1024}
+    diff = np.abs(frames["coarse_shadows"] - frames["release"]).max(axis=-1)
+    assert (diff == 0).mean() > 0.98, f"{100 * (diff > 0).mean():.1f}% of the pixels changed"
+    assert diff.mean() < 1.0
 
 
 def test_other_cameras_stay_available_by_name(env):

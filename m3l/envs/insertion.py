@@ -131,8 +131,8 @@ class InsertionEnv(gym.Env):
         U[-start_range, start_range], hole x, y ~ U[lo, hi). Any other value is an easier (or
         harder) task than the paper's and is recorded as such in the run's config.
 
-        ``look="fast"`` renders without the release's shadows, floor reflection and
-        multisampling: a cheaper frame with the same camera and scene, other pixels.
+        ``look="fast"``: no shadows, floor reflection or multisampling, a cheaper frame with the
+        same camera and scene; ``"coarse_shadows"``: a coarser shadow map (shadow edges move).
         """
         self.state_type = check_choice("state_type", state_type, STATE_TYPES)
         self.condition = check_choice("condition", condition, CONDITIONS)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from m3l.envs.common import check_choice
 from m3l.envs.shapes import PEG_SECTIONS, hole_wall_pieces, peg_pieces, prism
 from m3l.envs.tactile import add_pad_grid, add_touch_grid
 
@@ -64,9 +65,8 @@ HANDLE_SIDES = 32  # polygon of the cylindrical handles: 0.08 mm from a true cir
 PEG_RGBA = HANDLE_RGBA = [0.8, 0.8, 0.1, 1.0]
 WALL_RGBA = [0.5, 0.5, 0.5, 1.0]
 GRIPPER_BLACK, GRIPPER_GRAY = [0.149, 0.149, 0.149, 1.0], [0.4627, 0.4627, 0.4627, 1.0]
-# Rendering (docs/fidelity.md#rendering): "release" is the release's scene; "fast" drops its
-# shadow, reflection and multisampling passes and keeps everything else.
-LOOKS = ("release", "fast")
+# look -> shadow map size; 0: no shadow, reflection or MSAA pass (docs/fidelity.md#rendering)
+LOOKS = {"release": 4096, "coarse_shadows": 1024, "fast": 0}
 RELEASE_OFFSAMPLES = 4  # MuJoCo's default, which the release kept
 CAMERA0_POS = (-0.119, -0.187, 0.274)  # the release's camera 0, the one M3L trained with
 CAMERA0_XYAXES = (0.853, -0.522, 0.0, 0.353, 0.577, 0.737)
@@ -296,13 +296,16 @@ def handle_prism(name: str) -> np.ndarray:
 
 
 def _add_stage(spec: mujoco.MjSpec, look: str) -> None:
-    """Floor, lights, headlight and cameras: the release's scene, or its cheaper ``fast`` look.
+    """Floor, lights, headlight and cameras: the release's scene, or one of its cheaper looks.
 
     ``fast`` keeps every position, colour and camera, and drops what a software rasteriser pays
-    most for: the two shadow passes, the floor's reflection pass and multisampling
+    most for: the two shadow passes, the floor's reflection pass and multisampling.
+    ``coarse_shadows`` keeps every pass with 1024 x 1024 shadow maps: filling two 4096 x 4096
+    depth maps is most of a 64 x 64 frame on llvmpipe, and a coarser map moves only shadow edges
     (docs/fidelity.md#rendering has the measured cost and pixel difference of each).
     """
-    faithful = look == "release"
+    faithful = LOOKS[look] > 0
+    spec.visual.quality.shadowsize = LOOKS[look] or LOOKS["release"]
     spec.add_texture(
         name="floor_checker", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
         mark=mujoco.mjtMark.mjMARK_EDGE, rgb1=[0.2, 0.3, 0.4], rgb2=[0.1, 0.2, 0.3], markrgb=[0.8, 0.8, 0.8],
@@ -350,8 +353,7 @@ def look_at(eye: list[float], target: list[float]) -> dict[str, list[float]]:
 
 
 def build_spec(pad_resolution: int, action_ranges: np.ndarray, look: str = "release") -> mujoco.MjSpec:
-    if look not in LOOKS:
-        raise ValueError(f"look={look!r} is not valid; choose one of {list(LOOKS)}")
+    check_choice("look", look, LOOKS)
     spec = mujoco.MjSpec()
     spec.modelname = "m3l_insertion"
     spec.option.timestep = 0.002
