@@ -10,6 +10,11 @@ training return (stochastic, rolling episode mean), the last training success, a
 evaluation's success and return per condition, and which version of its task's env it ran on. The "what it shows" column is the only
 hand-written part: docs/evidence/shows.yaml maps a run's directory to one sentence. Numbers are
 never typed by hand, so the table cannot drift from the evidence.
+
+A second table has one row per experiment, task, method (and variant) and condition, from the
+experiment's summary.csv (``python -m m3l.report SPEC --stage aggregate``, copied by
+collect_evidence.py): the number of seeds, the evaluation's success and return as mean +- s.e.
+over seeds, and the look diagnostics (m3l.evaluation.look) with the number of open-loop seeds.
 """
 
 from __future__ import annotations
@@ -30,13 +35,17 @@ EVIDENCE = ROOT / "docs" / "evidence"
 README = EVIDENCE / "README.md"
 SHOWS = EVIDENCE / "shows.yaml"
 BEGIN, END = "<!-- evidence-table:begin -->", "<!-- evidence-table:end -->"
+SEEDS_BEGIN, SEEDS_END = "<!-- evidence-seeds:begin -->", "<!-- evidence-seeds:end -->"
+# summary.csv's look columns (their _mean and _se), in the order the seeds table shows them
+LOOK_COLUMNS = {"feature spread": "feature_spread", "action spread": "action_spread",
+                "critic EV": "value_ev", "probe R^2": "probe_r2"}
 
 # The commit from which each task's env gives the policy what the release gave it (its grip,
 # sensors, camera and scene matched to the release's measured numbers: docs/fidelity.md). A run
 # evaluated at a commit that contains it ran on that env; any other ran on the earlier one, whose
 # touch and pictures were weaker, and its numbers do not carry over.
 RELEASE_MATCHED_SINCE = {
-    "insertion": "1688d9f",
+    "insertion": "41343c6",  # the grip and camera (1688d9f), then the release's colours
     "door": "b7e2215",
     "hand": "7e701c0",
 }
@@ -106,20 +115,50 @@ def row(run: Path, root: Path, shows: dict[str, str]) -> dict[str, str]:
 def table(root: Path = EVIDENCE, shows_file: Path = SHOWS) -> str:
     shows = yaml.safe_load(shows_file.read_text()) if shows_file.is_file() else {}
     rows = [row(r, root, shows or {}) for r in run_dirs(root)]
-    if not rows:
-        return "(no committed runs)"
+    return markdown(rows) if rows else "(no committed runs)"
+
+
+def mean_se(r: pd.Series, name: str, fmt: str) -> str:
+    """``mean +- s.e.`` of summary.csv's ``name_mean`` / ``name_se``; one seed has no s.e."""
+    mean, se = r.get(f"{name}_mean"), r.get(f"{name}_se")
+    if mean is None or pd.isna(mean):
+        return "n/a"
+    return format(mean, fmt) + ("" if se is None or pd.isna(se) else f" ± {format(se, fmt)}")
+
+
+def seeds_table(root: Path = EVIDENCE) -> str:
+    rows = []
+    for summary in sorted(root.rglob("summary.csv")):
+        experiment = summary.parent.relative_to(root).as_posix()
+        for _, r in pd.read_csv(summary).iterrows():
+            variant = r.get("variant")
+            open_loop = r.get("open_loop_seeds")
+            rows.append({
+                "experiment": f"[`{experiment}`]({experiment}/)",
+                "task": r.task,
+                "method": r.method + (f" ({variant})" if isinstance(variant, str) else ""),
+                "condition": r.condition,
+                "seeds": str(int(r.n_seeds)),
+                "eval success": mean_se(r, "success", ".0%"),
+                "eval return": mean_se(r, "return", ".3g"),
+                **{label: mean_se(r, column, ".2g") for label, column in LOOK_COLUMNS.items()},
+                "open-loop seeds": "n/a" if open_loop is None or pd.isna(open_loop) else str(int(open_loop)),
+            })
+    return markdown(rows) if rows else "(no aggregated experiments)"
+
+
+def markdown(rows: list[dict[str, str]]) -> str:
     header = list(rows[0])
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(r[h] for h in header) + " |" for r in rows]
-    return "\n".join(lines)
+    return "\n".join(lines + ["| " + " | ".join(r[h] for h in header) + " |" for r in rows])
 
 
-def with_table(text: str, body: str) -> str:
-    if BEGIN not in text or END not in text:
-        raise SystemExit(f"{README} has no {BEGIN} ... {END} markers: add them where the table goes")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    return f"{head}{BEGIN}\n{body}\n{END}{tail}"
+def with_table(text: str, body: str, begin: str = BEGIN, end: str = END) -> str:
+    if begin not in text or end not in text:
+        raise SystemExit(f"{README} has no {begin} ... {end} markers: add them where the table goes")
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    return f"{head}{begin}\n{body}\n{end}{tail}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -127,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check", action="store_true", help="exit 1 if the README's table is stale")
     args = parser.parse_args(argv)
     current = README.read_text()
-    wanted = with_table(current, table())
+    wanted = with_table(with_table(current, table()), seeds_table(), SEEDS_BEGIN, SEEDS_END)
     if args.check:
         if wanted != current:
             print(f"{README} is out of date: run python scripts/evidence_table.py", file=sys.stderr)

@@ -31,6 +31,27 @@ def test_table_rows_come_from_the_files(tmp_path):
                          "50% of 2, 155", "0% of 2, 6", "it opens the door"]
 
 
+def test_seeds_table_shows_mean_and_se_over_seeds_and_the_look(tmp_path):
+    """One row per summary.csv row: seeds, mean +- s.e., the look diagnostics; an experiment
+    aggregated before the look was measured says n/a rather than a number."""
+    (tmp_path / "new").mkdir()
+    (tmp_path / "new" / "summary.csv").write_text(
+        "task,method,variant,condition,n_seeds,success_mean,success_se,return_mean,return_se,"
+        "feature_spread_mean,feature_spread_se,action_spread_mean,action_spread_se,value_ev_mean,"
+        "value_ev_se,probe_r2_mean,probe_r2_se,open_loop_seeds\n"
+        "hand,m3l,remedy,test,3,0.5,0.125,101.5,20.25,0.061,0.004,0.31,0.05,0.12,0.03,0.8,0.1,1\n")
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "summary.csv").write_text(
+        "task,method,condition,n_seeds,success_mean,success_se,return_mean,return_se\n"
+        "door,vision_only,train,1,0.0,,46.2,\n")
+    lines = load_script("evidence_table").seeds_table(tmp_path).splitlines()
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+    assert cells[0] == ["[`new`](new/)", "hand", "m3l (remedy)", "test", "3", "50% ± 12%", "102 ± 20.2",
+                        "0.061 ± 0.004", "0.31 ± 0.05", "0.12 ± 0.03", "0.8 ± 0.1", "1"]
+    assert cells[1] == ["[`old`](old/)", "door", "vision_only", "train", "1", "0%", "46.2",
+                        "n/a", "n/a", "n/a", "n/a", "n/a"]
+
+
 def test_env_column_names_the_env_a_run_was_evaluated_on(tmp_path):
     """A run evaluated before its task's env matched the release is marked "earlier", one after it
     "release-matched": the numbers of the two do not compare."""
