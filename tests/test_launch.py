@@ -301,6 +301,28 @@ def test_cost_block_of_the_dry_run():
     assert cost.parse_overrides(["update_gpu=5200"]) == {"update_gpu": 5200.0}
 
 
+def test_cheaper_pictures_shorten_the_built_in_rollout_estimate():
+    """env.kwargs that pick a cheaper picture scale the default picture's built-in steps/s by the
+    factor the benchmarks measured; a given rate is the run's own."""
+    def rollout_h(task, overrides=None, **kwargs):
+        spec = parse_spec({"experiment": "c", "tasks": [task], "methods": ["m3l"], "seeds": [0],
+                           "env": {"kwargs": kwargs}})
+        return cost.run_cost(spec.runs()[0], SlurmConfig(gpus=0), overrides).rollout_h
+
+    def env_h(task, **kwargs):  # the env's share of the rollout: without the policy's forward
+        spec = parse_spec({"experiment": "c", "tasks": [task], "methods": ["m3l"], "seeds": [0]})
+        run = spec.runs()[0]
+        return rollout_h(task, **kwargs) - run.train.total_steps / run.train.n_envs * cost.THROUGHPUT["inference_cpu"].value / 3600
+
+    assert env_h("insertion") / env_h("insertion", look="fast") == pytest.approx(7.0)
+    assert env_h("insertion") / env_h("insertion", look="coarse_shadows") == pytest.approx(2.6)
+    assert env_h("insertion", look="release") == pytest.approx(env_h("insertion"))
+    assert env_h("hand") / env_h("hand", image_mode="fast") == pytest.approx(6.1)
+    assert env_h("door") / env_h("door", meshes="low_poly", antialias=False) == pytest.approx(2.8)
+    given = {"env_insertion_vision_and_touch": 50.0}
+    assert rollout_h("insertion", overrides=given, look="fast") == pytest.approx(rollout_h("insertion", overrides=given))
+
+
 def test_every_constant_names_its_source():
     for name, c in cost.THROUGHPUT.items():
         assert c.value > 0 and c.unit and len(c.source) > 10, name

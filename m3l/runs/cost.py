@@ -256,6 +256,28 @@ class RunCost:
         return 3600 * (self.rollout_h + self.update_h) / max(self.iterations, 1)
 
 
+# The envs' cheaper pictures (``env.kwargs``) as a factor on the built-in steps/s of the default
+# picture (every method renders): measured in turns in one process against the default
+# (README, Benchmarks), the lower figure where two rounds differed. A calibration measures the
+# run's own options; a given --throughput is taken as that run's rate.
+RENDER_SPEEDUPS: dict[str, dict[tuple[tuple[str, Any], ...], float]] = {
+    "insertion": {(("look", "fast"),): 7.0, (("look", "coarse_shadows"),): 2.6},
+    "hand": {(("image_mode", "fast"),): 6.1},
+    "door": {(("meshes", "low_poly"),): 2.2, (("antialias", False),): 1.6,
+             (("antialias", False), ("meshes", "low_poly")): 2.8},
+}
+
+
+def _render_speedup(cfg: RunConfig) -> tuple[float, str]:
+    """The factor of the run's picture options and the line that says so ("" for the default)."""
+    table = RENDER_SPEEDUPS.get(cfg.task, {})
+    names = {name for options in table for name, _ in options}
+    chosen = tuple(sorted(((k, v) for k, v in (cfg.env.kwargs or {}).items() if k in names), key=lambda kv: kv[0]))
+    factor = table.get(chosen, 1.0)
+    options = ", ".join(f"{k}={v}" for k, v in chosen)
+    return factor, (f"x {factor:g} for {options} (README, Benchmarks)" if factor != 1.0 else "")
+
+
 def _env_builtin(cfg: RunConfig) -> str:
     key = f"env_{cfg.task}_{get_method(cfg.method).state_type}"
     # a task without a benchmark (e.g. a test task): insertion's rate
@@ -291,7 +313,9 @@ def run_cost(cfg: RunConfig, where: SlurmConfig | Target, overrides: dict[str, f
 
     t = cfg.train
     steps = max(t.total_steps - steps_done, 0)
-    env_rate = t.n_envs * const("env", cal_mod.env_params(cfg), _env_builtin(cfg))
+    env_key = _env_builtin(cfg)
+    speedup = _render_speedup(cfg) if env_key not in overrides else (1.0, "")  # given: the run's own
+    env_rate = t.n_envs * const("env", cal_mod.env_params(cfg), env_key, *speedup)
     if t.n_envs > 1 or (cal is not None and cal.get("scaling", cal_mod.scaling_params(cfg))):
         cores = target.cpus(cfg)
         share = min(1.0, cores / t.n_envs)
