@@ -3,8 +3,9 @@
     python scripts/collect_evidence.py experiments/cpu_insertion.yaml docs/evidence/cpu_insertion \
         --command "python -m m3l.run experiments/cpu_insertion.yaml --stage all"
 
-Per run: train_log.csv, eval.csv, eval.json and config.yaml under <out>/<run_id>/; per experiment:
-summary.csv and curves.csv, the learning-curve figure (PDF and PNG), the spec itself, the command,
+Per finished run (done.json): train_log.csv, eval.csv, eval.json and config.yaml under <out>/<run_id>/; per experiment:
+summary.csv, curves.csv, look.csv, robust.csv and claims.md where the report wrote them, the
+learning-curve and look figures (PDF and PNG), the spec itself, the command,
 and machine.json (CPU model, core count, the SIMD flags that decide CPU speed, the commit).
 """
 
@@ -23,7 +24,8 @@ from m3l.runs.rundir import RunDir
 from m3l.spec.load import load_spec
 
 RUN_FILES = (RunDir.TRAIN_LOG, RunDir.EVAL_CSV, RunDir.EVAL_JSON, RunDir.CONFIG)
-EXPERIMENT_FILES = ("summary.csv", "curves.csv")
+EXPERIMENT_FILES = ("summary.csv", "curves.csv", "look.csv", "robust.csv", "claims.md")
+FIGURES = ("learning_curves", "look")  # the curves, and whether the policies look over training
 FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
 
 
@@ -58,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     copied = []
     for cfg in spec.runs():
         run_dir = cfg.run_dir(args.results_root)
+        if not RunDir(run_dir).done.is_file():  # unfinished (still training, or never started)
+            continue
         for name in RUN_FILES:
             if (run_dir / name).is_file():
                 dest = args.out / cfg.run_id.replace("/", "_") / name
@@ -69,8 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         if (experiment / name).is_file():
             copied.append(Path(shutil.copy2(experiment / name, args.out / name)))
     figures = figures_dir(spec, args.figures_dir)
-    for suffix in ("pdf", "png"):
-        figure = figures / f"learning_curves.{suffix}"
+    for figure in (figures / f"{name}.{suffix}" for name in FIGURES for suffix in ("pdf", "png")):
         if figure.is_file():
             copied.append(Path(shutil.copy2(figure, args.out / figure.name)))
     copied.append(Path(shutil.copy2(args.spec, args.out / args.spec.name)))

@@ -63,3 +63,31 @@ def test_env_column_names_the_env_a_run_was_evaluated_on(tmp_path):
         (run / "eval.json").write_text(json.dumps({"git": {"commit": commit}}))
         assert evidence.env_version(run, "door") == expected, commit
     assert evidence.env_version(run, "not_a_task") == "?"
+
+
+def test_collect_evidence_copies_the_small_files_of_finished_and_aggregated_runs(tmp_path):
+    """Per finished run its logs, eval rows and config (never a checkpoint, nor a run in training); per experiment the report's
+    tables, claims and figures where they exist; the spec, the command and the machine."""
+    spec_file = tmp_path / "exp.yaml"
+    spec_file.write_text(yaml.safe_dump({"experiment": "exp", "tasks": ["hand"], "methods": ["m3l"], "seeds": [0, 1]}))
+    results, figures, out = tmp_path / "results", tmp_path / "figures", tmp_path / "out"
+    run = results / "exp" / "hand" / "m3l" / "seed0"
+    (run / "checkpoints").mkdir(parents=True)
+    for name in ("train_log.csv", "eval.csv", "eval.json", "config.yaml", "checkpoints/step_10.pt", "done.json"):
+        (run / name).write_text(name)
+    training = results / "exp" / "hand" / "m3l" / "seed1"  # still training: not evidence yet
+    training.mkdir(parents=True)
+    (training / "train_log.csv").write_text("env_steps\n")
+    for name in ("summary.csv", "look.csv", "claims.md"):
+        (results / "exp" / name).write_text(name)
+    (figures / "exp").mkdir(parents=True)
+    for name in ("look.pdf", "learning_curves.png", "baselines.pdf"):
+        (figures / "exp" / name).write_text(name)
+    collect = load_script("collect_evidence")
+    assert collect.main([str(spec_file), str(out), "--results-root", str(results), "--figures-dir", str(figures),
+                         "--command", "python -m m3l.run exp.yaml --stage all"]) == 0
+    copied = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
+    assert copied == ["claims.md", "command.txt", "exp.yaml", "hand_m3l_seed0/config.yaml", "hand_m3l_seed0/eval.csv",
+                      "hand_m3l_seed0/eval.json", "hand_m3l_seed0/train_log.csv", "learning_curves.png",
+                      "look.csv", "look.pdf", "machine.json", "summary.csv"]
+    assert json.loads((out / "machine.json").read_text())["cores"] >= 1
