@@ -97,6 +97,35 @@ def test_conv_scale_multiplies_the_early_conv_outputs_and_learns():
     assert encoders[1].conv_scale.grad is not None and encoders[1].conv_scale.grad != 0
 
 
+def test_each_update_sees_the_statistics_its_rollout_acted_with():
+    """PPO's ratio must start at 1: the buffer's log-probabilities, recomputed before the update,
+    are the rollout's own. The rollout's states join the statistics only after the update."""
+    from m3l.runs.train import build_model, make_training_env
+
+    cfg = parse_spec({"experiment": "r", "tasks": ["fake"], "methods": ["m3l"], "seeds": [0],
+                      "train": {"n_envs": 2, "rollout": 32, "batch_size": 16, "n_epochs": 1, "total_steps": 96,
+                                "checkpoint_every": 32, "torch_threads": 1},
+                      "model": {**TINY_MODEL, "feature_norm": "running"},
+                      "env": {"vec_env": "dummy", "max_episode_steps": 12}}).runs()[0]
+    env = make_training_env(cfg)
+    model = build_model(cfg, env)
+    norm = model.policy.features_extractor.norm
+    _, callback = model._setup_learn(cfg.train.total_steps, None)
+    counts = []
+    for _ in range(3):
+        assert model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
+        data = next(model.rollout_buffer.get(None))
+        model.policy.set_training_mode(True)
+        with torch.no_grad():
+            _, log_prob, _ = model.policy.evaluate_actions(data.observations, data.actions)
+        assert torch.allclose(log_prob, data.old_log_prob, atol=1e-5), (log_prob - data.old_log_prob).abs().max()
+        counts.append(float(norm.count))
+        model.train()
+    # each rollout's states (and sb3's bootstrap forwards at truncations) merged after its update
+    assert counts[0] == 0 and counts[0] < counts[1] < counts[2]
+    env.close()
+
+
 def test_the_learner_tracks_the_norm_during_rollouts_only(tmp_path):
     from m3l.runs.checkpoint import list_checkpoints, load_policy
     from m3l.runs.train import train_run

@@ -128,17 +128,17 @@ class PPOMAE(PPO):
     ) -> bool:
         """sb3's rollout under inference mode: the per-step forward (batch = n_envs) keeps no
         autograd bookkeeping at all (sb3 only disables gradients); bf16 where enabled comes from
-        the policy's ``amp_dtype``. A running feature norm updates its statistics here only."""
+        the policy's ``amp_dtype``. A running feature norm gathers the rollout's states here
+        only; :meth:`train` merges them after the update."""
         norm = self.policy.features_extractor.norm  # model.feature_norm: running (m3l/models/remedies.py)
         if norm is not None:
-            norm.tracking = True  # gathers the rollout's states; merged when it ends
+            norm.tracking = True
         try:
             with th.inference_mode():
                 return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
         finally:
             if norm is not None:
                 norm.tracking = False
-                norm.commit()
 
     def _rep_loss(self, obs: dict[str, th.Tensor], tokens: dict | None = None, inputs: dict | None = None):
         mae = self.policy.mae
@@ -175,9 +175,17 @@ class PPOMAE(PPO):
     def train(self) -> None:
         """sb3's update, the one override: per minibatch, the separate schedule's MAE steps (if
         any), then one clipped optimizer step on the PPO loss (plus the MAE loss when joint).
-        ``update_threads`` applies here only: the env workers are idle during the update."""
+        ``update_threads`` applies here only: the env workers are idle during the update.
+
+        A running feature norm merges the rollout's states only after the update: the update
+        must see the policy that acted, so that PPO's ratio starts at exactly 1. Merged before it
+        (as until 2026-12-20), each merge moved the normalisation between the rollout and its
+        update: 98% of the first update's samples and ~50% of every later one's were clipped."""
         with torch_threads(self.update_threads):
             self._train_epochs()
+        norm = self.policy.features_extractor.norm
+        if norm is not None:
+            norm.commit()
 
     def _train_epochs(self) -> None:
         self.policy.set_training_mode(True)

@@ -35,8 +35,9 @@ class RunningNorm(nn.Module):
 
     The statistics are buffers (saved in checkpoints, moved with the module). While ``tracking``
     is on (the learner's rollouts) each batch's moments are gathered aside, and :meth:`commit`
-    merges them when the rollout ends: the normalisation is fixed during a rollout, during the
-    update that follows (the ratio of PPO's first minibatch is exactly 1) and in evaluation. A
+    merges them after the update that follows the rollout: the normalisation is fixed during a
+    rollout, during its update (the ratio of PPO's first minibatch is exactly 1) and in
+    evaluation, and a checkpoint (saved after the update) holds what the next rollout uses. A
     normalisation that moved within the rollout would let the critic fit the drift of the
     statistics instead of the state (measured: docs/evidence/look_probes/). Until the first commit
     the statistics are mean 0, variance 1, the identity, so the first rollout is the paper's.
