@@ -180,7 +180,10 @@ class PPOMAE(PPO):
         A running feature norm merges the rollout's states only after the update: the update
         must see the policy that acted, so that PPO's ratio starts at exactly 1. Merged before it
         (as until 2026-12-20), each merge moved the normalisation between the rollout and its
-        update: 98% of the first update's samples and ~50% of every later one's were clipped."""
+        update; on the hand (cpu_hand_look, vision-only, seed 0) the first three updates' KL was
+        5.1, 3.1 and 2.2 instead of 1.8, 0.24 and 0.05; later, when the statistics settle, the
+        two orders clip alike (~45%, which the separate schedule's MAE steps and the learning
+        rate set: the paper's network clips ~30% there without any norm)."""
         with torch_threads(self.update_threads):
             self._train_epochs()
         norm = self.policy.features_extractor.norm
