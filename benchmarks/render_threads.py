@@ -28,11 +28,11 @@ SETTINGS = {"Mesa's default (a thread per core)": None, "LP_NUM_THREADS=1": "1"}
 
 def child(task: str, steps: int) -> None:
     """One env, random actions, resets included; prints steps/s, CPU ms per step and a digest."""
+    import gymnasium as gym
     import numpy as np
 
     import m3l.envs  # noqa: F401  (MUJOCO_GL)
     from m3l.catalog import TASK_TABLE
-    import gymnasium as gym
 
     env = gym.make(TASK_TABLE[task].env_id, state_type="vision_and_touch").unwrapped
     env.reset(seed=0)

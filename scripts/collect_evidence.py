@@ -39,7 +39,7 @@ def machine() -> dict:
                 flags = set(line.split(":", 1)[1].split())
     except OSError:
         pass
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], check=False, capture_output=True, text=True).stdout.strip()
     return {"cpu_model": model, "cores": os.cpu_count(), "flags": {f: f in flags for f in FLAGS},
             "python": platform.python_version(), "commit_when_collected": commit}
 
