@@ -135,6 +135,37 @@ def test_report_names_runs_without_evaluation(tree, capsys):
     assert "missing.yaml does not exist" in capsys.readouterr().err
 
 
+def test_evaluated_only_aggregates_what_is_evaluated_and_names_the_rest(tree, tmp_path, capsys):
+    """An interim look at an experiment still training: the evaluated runs' tables, the others
+    named, claims on the seeds there are; nothing evaluated is still an error."""
+    import shutil  # noqa: PLC0415
+
+    tmp, root = tree
+    partial = tmp_path / "results"
+    shutil.copytree(root / "rep", partial / "rep")
+    (partial / "rep" / "fake" / "vision_only" / "seed1" / "eval.csv").unlink()
+    for name in ("summary.csv", "claims.md"):
+        (partial / "rep" / name).unlink(missing_ok=True)  # from another test, if it ran first
+    assert rp.main([str(tmp / "main.yaml"), "--results-root", str(partial), "--stage", "aggregate"]) == 2
+    assert "fake/vision_only/seed1" in capsys.readouterr().err
+    assert rp.main([str(tmp / "main.yaml"), "--results-root", str(partial), "--stage", "aggregate",
+                    "--evaluated-only"]) == 0
+    assert "3 of 4 runs evaluated; not in the tables: fake/vision_only/seed1" in capsys.readouterr().err
+    summary = pd.read_csv(partial / "rep" / "summary.csv")
+    assert dict(zip(summary["method"], summary["n_seeds"])) == {"m3l": 2, "vision_only": 1}
+    assert set(pd.read_csv(partial / "rep" / "curves.csv")["method"]) == {"m3l", "vision_only"}
+    shutil.copytree(root / "rep_fs", partial / "rep_fs")  # the claims read the frame-stack tables too
+    assert rp.main([str(tmp / "fs.yaml"), "--results-root", str(partial), "--stage", "aggregate"]) == 0
+    assert rp.main([str(tmp / "main.yaml"), "--results-root", str(partial), "--stage", "claims"]) == 0
+    assert "fewer than 2 seeds" in (partial / "rep" / "claims.md").read_text()
+    for seed in (0, 1):
+        (partial / "rep" / "fake" / "m3l" / f"seed{seed}" / "eval.csv").unlink()
+    (partial / "rep" / "fake" / "vision_only" / "seed0" / "eval.csv").unlink()
+    assert rp.main([str(tmp / "main.yaml"), "--results-root", str(partial), "--stage", "aggregate",
+                    "--evaluated-only"]) == 2
+    assert "no run is evaluated yet" in capsys.readouterr().err
+
+
 def test_figures_are_functions_of_the_tables(tree, tmp_path):
     """Restyling needs only the CSVs: a figure rebuilt from them alone is a valid PDF."""
     tmp, root = tree

@@ -11,7 +11,8 @@ Stages (default ``all``, in this order):
   normalised area under the success curve) and ``look.csv`` (the look diagnostics of every
   evaluated checkpoint, from the runs' eval.json; their mean +- s.e. over seeds also joins
   summary.csv's rows). A spec with ``variants`` gets a ``variant`` column in
-  each, so every variant has its own rows. A run without ``eval.csv`` is an error naming it, and
+  each, so every variant has its own rows. A run without ``eval.csv`` is an error naming it
+  (``--evaluated-only`` aggregates the runs evaluated so far and names the others), and
   so is a run whose stored config differs from the spec's (``stale (differs: FIELD)``, as
   ``m3l.run --dry-run`` says).
 * ``claims``: ``results/<experiment>/claims.md``, the paper's section 6 claims checked with the
@@ -102,9 +103,16 @@ def _run_identity(cfg: RunConfig) -> dict:
     return {"variant": cfg.variant} if cfg.variant is not None else {}
 
 
-def _eval_files(spec: Spec, results_root: str | Path) -> dict[Path, dict]:
+def evaluated_runs(spec: Spec, results_root: str | Path) -> tuple[list[RunConfig], list[RunConfig]]:
+    """The spec's runs with an eval.csv, and those without."""
+    runs = spec.runs()
+    done = [cfg for cfg in runs if RunDir(cfg.run_dir(results_root)).eval_csv.is_file()]
+    return done, [cfg for cfg in runs if cfg not in done]
+
+
+def _eval_files(runs: list[RunConfig], spec: Spec, results_root: str | Path) -> dict[Path, dict]:
     files, missing = {}, []
-    for cfg in spec.runs():
+    for cfg in runs:
         path = RunDir(cfg.run_dir(results_root)).eval_csv
         if path.is_file():
             files[path] = _run_identity(cfg)
@@ -117,17 +125,17 @@ def _eval_files(spec: Spec, results_root: str | Path) -> dict[Path, dict]:
     return files
 
 
-def _look_files(spec: Spec, results_root: str | Path) -> dict[Path, dict]:
+def _look_files(runs: list[RunConfig], results_root: str | Path) -> dict[Path, dict]:
     """Each run's eval.json (written with its eval.csv, which _eval_files requires) with what the
     file does not say: frame stack and variant, the keys summary.csv's rows carry."""
     return {RunDir(cfg.run_dir(results_root)).eval_json: {"frame_stack": cfg.train.frame_stack,
                                                           **_run_identity(cfg)}
-            for cfg in spec.runs()}
+            for cfg in runs}
 
 
-def _train_log_identities(spec: Spec, results_root: str | Path) -> dict[Path, dict]:
+def _train_log_identities(runs: list[RunConfig], spec: Spec, results_root: str | Path) -> dict[Path, dict]:
     out, missing = {}, []
-    for cfg in spec.runs():
+    for cfg in runs:
         log = RunDir(cfg.run_dir(results_root)).train_log
         if log.is_file():
             out[log] = {"task": cfg.task, "method": cfg.method, "seed": cfg.seed,
@@ -139,17 +147,27 @@ def _train_log_identities(spec: Spec, results_root: str | Path) -> dict[Path, di
     return out
 
 
-def aggregate(spec: Spec, results_root: str | Path = "results") -> dict[str, Path]:
-    """Write summary/robust/curves/auc CSVs of ``spec`` under results/<experiment>/."""
+def aggregate(spec: Spec, results_root: str | Path = "results", evaluated_only: bool = False) -> dict[str, Path]:
+    """Write summary/robust/curves/auc CSVs of ``spec`` under results/<experiment>/.
+
+    ``evaluated_only``: the tables of the runs evaluated so far, for a look at an experiment whose
+    other runs still train; the runs left out are named on stderr, and the claims computed on
+    such tables count only the seeds they hold."""
     from m3l.tables import aggregate as ag  # noqa: PLC0415
     from m3l.tables import curves, look, robust  # noqa: PLC0415
 
     refuse_stale_runs(spec, results_root)
     rc, out_dir = spec.report, experiment_dir(spec, results_root)
-    eval_files = _eval_files(spec, results_root)
-    evals = ag.load_eval(eval_files)
-    logs = ag.load_train_logs(_train_log_identities(spec, results_root))
-    looks = look.load_looks(_look_files(spec, results_root))
+    runs, left_out = evaluated_runs(spec, results_root) if evaluated_only else (spec.runs(), [])
+    if evaluated_only:
+        if not runs:
+            raise ReportError(f"experiment {spec.experiment}: no run is evaluated yet; run python -m m3l.run SPEC --stage eval")
+        if left_out:
+            print(f"{spec.experiment}: {len(runs)} of {len(runs) + len(left_out)} runs evaluated; not in the tables: "
+                  + ", ".join(cfg.run_id for cfg in left_out), file=sys.stderr)
+    evals = ag.load_eval(_eval_files(runs, spec, results_root))
+    logs = ag.load_train_logs(_train_log_identities(runs, spec, results_root))
+    looks = look.load_looks(_look_files(runs, results_root))
     paths = {
         "summary.csv": ag.write_summary(look.with_looks(ag.summarize(evals), looks), spec.experiment,
                                         results_root),
@@ -277,12 +295,13 @@ def _mae_figure(spec: Spec, results_root: str | Path, out: Path) -> Path:
 
 def report(spec_path: str | Path, results_root: str | Path = "results", out_dir: str | Path | None = None,
            stages: tuple[str, ...] = ("aggregate", "claims", "figures"),
-           only: list[str] | None = None, overrides: list[str] | None = None) -> list[Path]:
+           only: list[str] | None = None, overrides: list[str] | None = None,
+           evaluated_only: bool = False) -> list[Path]:
 
     spec = load_spec(spec_path, overrides)
     written: list[Path] = []
     if "aggregate" in stages:
-        written += aggregate(spec, results_root).values()
+        written += aggregate(spec, results_root, evaluated_only).values()
         fs_path = frame_stack_spec_path(spec, spec_path)
         # A full report also aggregates the frame-stack experiment; ``--stage aggregate`` (one
         # Snakemake job per experiment) writes only this spec's tables.
@@ -310,12 +329,16 @@ def _main(argv: list[str] | None) -> int:
                              "every figure; all (default): the three in that order")
     parser.add_argument("--figure", action="append", metavar="NAME", choices=[*RESULT_FIGURES, *ENV_FIGURE_NAMES],
                         help="only these figures (repeatable); one of: " + ", ".join([*RESULT_FIGURES, *ENV_FIGURE_NAMES]))
+    parser.add_argument("--evaluated-only", action="store_true",
+                        help="aggregate the runs evaluated so far and name the others (an interim look "
+                             "at an experiment still training); default: every run of the spec, or an error")
     args = parser.parse_intermixed_args(argv)
     stages = ("aggregate", "claims", "figures") if args.stage == "all" else (args.stage,)
     try:
         if not args.spec.is_file():
             raise SpecError(f"spec file {args.spec} does not exist")
-        for path in report(args.spec, args.results_root, args.figures_dir, stages, args.figure, args.overrides):
+        for path in report(args.spec, args.results_root, args.figures_dir, stages, args.figure, args.overrides,
+                           args.evaluated_only):
             print(path)
     except (SpecError, ReportError) as err:
         print(f"error: {err}", file=sys.stderr)
