@@ -14,3 +14,4 @@ cpu_insertion_long/insertion_m3l_seed0: "the first M3L insertions of this harnes
 cpu_hand_look/before_norm_fix/hand_m3l_remedy_seed0: "the remedy, norm merged before its update (fixed since): no longer open-loop (action spread 0.15 of std), returns up to +227, but the critic stays blind and nothing succeeds deterministically"
 cpu_hand_look/before_norm_fix/hand_vision_only_remedy_seed0: "the remedy without touch, same order: closed-loop (0.07) and a critic that sees (explained variance 0.33-0.73), returns stay low"
 cpu_hand_look/hand_vision_only_remedy_seed0: "the remedy at the fixed norm order: closed-loop (action spread 0.27 of std), returns rising at the end (-134 -> -95), the critic blind at evaluation, no success"
+cpu_hand_look/hand_m3l_remedy_seed0: "the remedy at the fixed norm order, M3L, seed 0: the numbers, its diagnosis with the other seeds"
