@@ -105,9 +105,10 @@ def _run_identity(cfg: RunConfig) -> dict:
 
 def evaluated_runs(spec: Spec, results_root: str | Path) -> tuple[list[RunConfig], list[RunConfig]]:
     """The spec's runs with an eval.csv, and those without."""
-    runs = spec.runs()
-    done = [cfg for cfg in runs if RunDir(cfg.run_dir(results_root)).eval_csv.is_file()]
-    return done, [cfg for cfg in runs if cfg not in done]
+    done, left = [], []
+    for cfg in spec.runs():
+        (done if RunDir(cfg.run_dir(results_root)).eval_csv.is_file() else left).append(cfg)
+    return done, left
 
 
 def _eval_files(runs: list[RunConfig], spec: Spec, results_root: str | Path) -> dict[Path, dict]:
