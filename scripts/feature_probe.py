@@ -17,6 +17,13 @@ visits, and for runs evaluated before the diagnostics existed.
 The two tell different failures apart. Features that vary by 1e-4 of their size but probe well
 carry the state at a scale the MLP heads cannot use yet (the encoder must grow it); features that
 probe at R^2 ~ 0 do not carry it at all. Either way the policy is open-loop, whatever its return.
+
+With ``model.feature_norm: running`` the features are measured before the norm (what the encoder
+makes of the state), and one more number says whether the norm does its job: its running std over
+the features' std across these states (median over dimensions). Near 1, the heads see the state at
+unit scale; far above 1, the norm's variance is mostly the features' drift from one update to the
+next (its statistics span several rollouts, each under another encoder), and the standardised
+features still barely move (docs/evidence/cpu_door_look/).
 """
 
 from __future__ import annotations
@@ -55,7 +62,7 @@ def probe(path: Path, episodes: int, steps: int) -> dict[str, float | list[float
                     latent_pi, latent_vf = policy.mlp_extractor(f)
                     values.append(float(policy.value_net(latent_vf)))
                     means.append(policy.action_net(latent_pi)[0].numpy())
-                features.append(f[0].numpy())
+                features.append(policy.features_extractor.pooled(f)[0].numpy())
                 episode_of.append(episode)
                 if target is not None:
                     states.append(target.read(info))
@@ -74,9 +81,14 @@ def probe(path: Path, episodes: int, steps: int) -> dict[str, float | list[float
     probe_r2 = float("nan")
     if states:
         probe_r2 = ridge_r2(f, np.array(states, dtype=np.float64), np.array(episode_of) % 2 == 0)
+    norm = policy.features_extractor.norm
+    norm_scale = float("nan")
+    if norm is not None and len(f) > 1:
+        norm_scale = float(np.median(np.sqrt(norm.var.double().numpy()) / (f.std(0) + 1e-30)))
     return {
         "states": len(f),
         "feature_variation": relative_spread(f),
+        "norm_scale": norm_scale,
         "value_std": float(np.std(values)),
         "action_mean_std": [round(float(v), 5) for v in np.array(means, dtype=np.float64).std(0)],
         "state_probe_r2": probe_r2,
@@ -96,7 +108,9 @@ def main(argv: list[str] | None = None) -> int:
         r = probe(path, args.episodes, args.steps)
         print(f"{path.name}: {r['states']} states; features vary by {r['feature_variation']:.2e} of their "
               f"magnitude; value std {r['value_std']:.2e}; mean-action std per dim {r['action_mean_std']}; "
-              f"linear probe of the state, held-out R^2 {r['state_probe_r2']:.3f}")
+              f"linear probe of the state, held-out R^2 {r['state_probe_r2']:.3f}"
+              + (f"; running norm's std {r['norm_scale']:.3g}x the features' std across these states"
+                 if np.isfinite(r["norm_scale"]) else ""))
     return 0
 
 

@@ -43,3 +43,33 @@ def test_ridge_probe_tells_a_carried_state_from_none():
     assert ridge_r2(carried, state, train) > 0.9
     assert ridge_r2(noise, state, train) < 0.1
     assert np.isnan(ridge_r2(noise, state, np.ones(400, bool)))
+
+
+def test_probe_measures_a_running_norm_against_the_states_it_meets(tmp_path):
+    """With ``feature_norm: running`` the features are those before the norm, and ``norm_scale``
+    is the norm's std over their spread: a checkpoint whose norm variance is 100x (and whose mean
+    is moved) gives 10x the scale and the same features (the standardised ones would change)."""
+    from m3l.runs.checkpoint import load_checkpoint, save_checkpoint
+    spec = write_spec(tmp_path / "spec.yaml", train={"total_steps": 256}, model={"feature_norm": "running"})
+    train_run(parse_spec(yaml.safe_load(spec.read_text())).runs()[0], tmp_path / "run", progress=False)
+    probe = load_script("feature_probe")
+    last = list_checkpoints(tmp_path / "run")[-1]
+    base = probe.probe(last, episodes=1, steps=8)
+    assert np.isfinite(base["norm_scale"]) and base["norm_scale"] > 0
+    payload = load_checkpoint(last)
+    variances = [k for k in payload["policy"] if k.endswith("norm.var")]
+    assert variances
+    for key in variances:
+        payload["policy"][key] = payload["policy"][key] * 100
+        payload["policy"][key.replace(".var", ".mean")] += 3.0
+    save_checkpoint(tmp_path / "wide.pt", payload)
+    wide = probe.probe(tmp_path / "wide.pt", episodes=1, steps=8)
+    assert wide["norm_scale"] == pytest.approx(10 * base["norm_scale"], rel=1e-3)
+    assert wide["feature_variation"] == pytest.approx(base["feature_variation"], rel=1e-3)
+
+
+def test_probe_has_no_norm_scale_without_a_norm(tmp_path):
+    cfg = parse_spec(yaml.safe_load(write_spec(tmp_path / "spec.yaml", train={"total_steps": 128}).read_text())).runs()[0]
+    train_run(cfg, tmp_path / "run", progress=False)
+    result = load_script("feature_probe").probe(list_checkpoints(tmp_path / "run")[-1], episodes=1, steps=4)
+    assert np.isnan(result["norm_scale"])
