@@ -15,3 +15,5 @@ cpu_hand_look/before_norm_fix/hand_m3l_remedy_seed0: "the remedy, norm merged be
 cpu_hand_look/before_norm_fix/hand_vision_only_remedy_seed0: "the remedy without touch, same order: closed-loop (0.07) and a critic that sees (explained variance 0.33-0.73), returns stay low"
 cpu_hand_look/hand_vision_only_remedy_seed0: "the remedy at the fixed norm order: closed-loop (action spread 0.27 of std), returns rising at the end (-134 -> -95), the critic blind at evaluation, no success"
 cpu_hand_look/hand_m3l_remedy_seed0: "the remedy at the fixed norm order, M3L, seed 0: the numbers, its diagnosis with the other seeds"
+cpu_door_look/door_m3l_remedy_seed0: "the remedy on the release-matched door: still open-loop (action spread 1.2e-3 of std), the angles in the features (probe R^2 0.80) at 1.6e-3 of their size; the norm's std is 161-239x their spread (drift between updates)"
+cpu_door_look/door_vision_only_remedy_seed0: "the remedy without touch: open-loop too (0.9e-3), half M3L's evaluation return; its stochastic policy opens the door in 1-2% of training episodes"
