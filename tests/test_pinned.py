@@ -246,6 +246,10 @@ CONFIG_HASHES = {  # spec file -> {run id: config hash}, in the order Spec.runs(
         "door/m3l/remedy/seed0": "f9342168d8b57f7b",
         "door/vision_only/remedy/seed0": "7f8cf72a1d578bbb",
     },
+    "cpu_door_look_long": {
+        "door/m3l/remedy/seed0": "eed6f47cb3adfd6d",
+        "door/vision_only/remedy/seed0": "076179dc0696b40c",
+    },
 }
 
 RUN_DIRS = {  # spec file -> run directories under results/, in the order Spec.runs() lists them
@@ -429,6 +433,10 @@ RUN_DIRS = {  # spec file -> run directories under results/, in the order Spec.r
     "cpu_door_look": [
         "results/cpu_door_look/door/m3l/remedy/seed0",
         "results/cpu_door_look/door/vision_only/remedy/seed0",
+    ],
+    "cpu_door_look_long": [
+        "results/cpu_door_look_long/door/m3l/remedy/seed0",
+        "results/cpu_door_look_long/door/vision_only/remedy/seed0",
     ],
 }
 
