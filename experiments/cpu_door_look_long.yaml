@@ -1,8 +1,8 @@
 # Does the door policy look with the remedy once its features have had the updates the hand's
 # needed? cpu_door_look.yaml at 4x its budget: 120 rollouts, as the hand's 122,880 steps give,
-# since the hand's features began to grow only after 30-40 updates and cpu_door_look's 30 ended
-# with the door's at 1e-3 of their size (docs/evidence/cpu_door_look/). Evidence:
-# docs/evidence/cpu_door_look_long/.
+# since the hand's features grew past 1% of their size only after 24-45 updates and
+# cpu_door_look's 30 ended with the door's at 1e-3 of their size (docs/evidence/cpu_door_look/).
+# Evidence: docs/evidence/cpu_door_look_long/.
 #
 #   python -m m3l.run experiments/cpu_door_look_long.yaml --stage all
 #
