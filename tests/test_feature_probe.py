@@ -22,6 +22,7 @@ def test_probe_reports_every_checkpoint_end(tmp_path, capsys):
     assert result["states"] == 6
     assert result["feature_variation"] > 0  # the fake env's observations change every step
     assert len(result["action_mean_std"]) == 3
+    assert np.isnan(result["norm_scale"])  # no running norm in this model
     assert probe.main([str(tmp_path / "run"), "--episodes", "1", "--steps", "4"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert [line.split(":")[0] for line in lines] == ["step_128.pt", "step_256.pt"]
@@ -67,9 +68,3 @@ def test_probe_measures_a_running_norm_against_the_states_it_meets(tmp_path):
     assert wide["norm_scale"] == pytest.approx(10 * base["norm_scale"], rel=1e-3)
     assert wide["feature_variation"] == pytest.approx(base["feature_variation"], rel=1e-3)
 
-
-def test_probe_has_no_norm_scale_without_a_norm(tmp_path):
-    cfg = parse_spec(yaml.safe_load(write_spec(tmp_path / "spec.yaml", train={"total_steps": 128}).read_text())).runs()[0]
-    train_run(cfg, tmp_path / "run", progress=False)
-    result = load_script("feature_probe").probe(list_checkpoints(tmp_path / "run")[-1], episodes=1, steps=4)
-    assert np.isnan(result["norm_scale"])
