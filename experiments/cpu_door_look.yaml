@@ -21,3 +21,7 @@ env:
 
 variants:
   remedy: {model: {conv_scale: 20.0, feature_norm: running}}
+  # The same with the norm's statistics re-measured after each update through the updated
+  # encoder: with the running norm the door's features drifted between updates by far more than
+  # they vary across states, and that drift became the norm's variance (std 120-240x the spread).
+  refit: {model: {conv_scale: 20.0, feature_norm: refit}}

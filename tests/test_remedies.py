@@ -3,6 +3,7 @@ claims, and unset, the network, its random draws and the run's config are the pa
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from conftest import TINY_MODEL
@@ -139,3 +140,61 @@ def test_the_learner_tracks_the_norm_during_rollouts_only(tmp_path):
     first, last = (load_policy(path)[0].features_extractor.norm for path in list_checkpoints(tmp_path / "run"))
     assert 0 < float(first.count) < float(last.count)  # each rollout's states, and more of them
     assert not last.tracking  # a loaded policy evaluates with fixed statistics
+
+
+def _tiny_learner(feature_norm: str):
+    from m3l.runs.train import build_model, make_training_env
+
+    cfg = parse_spec({"experiment": "r", "tasks": ["fake"], "methods": ["m3l"], "seeds": [0],
+                      "train": {"n_envs": 2, "rollout": 32, "batch_size": 16, "n_epochs": 2, "total_steps": 96,
+                                "checkpoint_every": 32, "torch_threads": 1},
+                      "model": {**TINY_MODEL, "feature_norm": feature_norm},
+                      "env": {"vec_env": "dummy", "max_episode_steps": 12}}).runs()[0]
+    env = make_training_env(cfg)
+    model = build_model(cfg, env)
+    _, callback = model._setup_learn(cfg.train.total_steps, None)
+    return env, model, callback
+
+
+def test_refit_norm_is_the_last_rollouts_moments_under_the_updated_encoder():
+    """After each update the statistics are those of the rollout's states as the encoder now
+    sees them, so those states come out standardised; a running norm, fed the same rollout
+    through the encoder that acted, does not match the updated encoder's features."""
+    from m3l.models.remedies import RefitNorm
+
+    env, model, callback = _tiny_learner("refit")
+    norm = model.policy.features_extractor.norm
+    assert isinstance(norm, RefitNorm)
+    for _ in range(2):
+        assert model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
+        assert not norm._pending  # nothing gathered while acting
+        params = [p.detach().clone() for p in model.policy.parameters()]
+        mean, var = norm.mean.clone(), norm.var.clone()
+        model.train()
+        assert any(not torch.equal(a, b) for a, b in zip(params, model.policy.parameters()))
+        assert not torch.equal(norm.mean, mean) and not torch.equal(norm.var, var)
+        buffer = model.rollout_buffer
+        n = buffer.buffer_size * buffer.n_envs
+        obs = buffer._get_samples(np.arange(n)).observations
+        out = features(model.policy, obs)  # the rollout's states through the updated policy
+        assert float(norm.count) == len(out) == n == 32
+        assert out.mean(0).abs().max() < 1e-3, out.mean(0).abs().max()
+        assert (out.std(0, unbiased=False) - 1).abs().max() < 1e-2
+    env.close()
+
+
+def test_refit_norm_follows_a_drift_that_a_running_norm_counts_as_variance():
+    """A shift of every state's features by the same vector between two rollouts: the running
+    norm's variance absorbs it (its std grows past the features' spread, the heads' input shrinks),
+    the refit norm's does not."""
+    from m3l.models.remedies import RefitNorm, RunningNorm
+
+    x = torch.randn(256, 8) * 0.01 + 1.0
+    running, refit = RunningNorm(8, window=10_000), RefitNorm(8)
+    for shift in (0.0, 1.0):  # the features move by 100x their spread
+        running.update(x + shift)
+        refit.fit(x + shift)
+    spread = x.std(0, unbiased=False)
+    assert (running.var.sqrt() / spread).min() > 40
+    assert torch.allclose(refit.var.sqrt(), spread, rtol=1e-3)
+    assert refit(x + 1.0).std(0, unbiased=False).sub(1).abs().max() < 1e-3

@@ -24,12 +24,12 @@ from m3l.spec.load import parse_spec
 TIMING = ("fps", "rollout_fps", "update_seconds", "wall_time")
 
 
-def _cfg(task: str, vec_env: str, total: int, episode: int, **env):
+def _cfg(task: str, vec_env: str, total: int, episode: int, model: dict | None = None, **env):
     spec = parse_spec({
         "experiment": "exact", "tasks": [task], "methods": ["m3l"], "seeds": [3],
         "train": {"n_envs": 2, "rollout": 64, "batch_size": 32, "n_epochs": 1, "total_steps": total,
                   "checkpoint_every": 128, "torch_threads": 1},
-        "model": TINY_MODEL, "env": {"max_episode_steps": episode, "vec_env": vec_env, **env},
+        "model": {**TINY_MODEL, **(model or {})}, "env": {"max_episode_steps": episode, "vec_env": vec_env, **env},
     })
     return spec.runs()[0]
 
@@ -76,6 +76,8 @@ CASES = {  # task, vec env, total steps, episode length, env options
     "insertion": ("insertion", "dummy", 384, 40, {"pad_resolution": 8, "kwargs": {"look": "fast"}}),
     "hand": ("hand", "dummy", 384, 40, {}),
     "door": ("door", "dummy", 384, 40, {"pad_resolution": 8}),
+    # the refit norm's statistics come from the rollout after the update: they must resume too
+    "fake-refit-norm": ("fake", "dummy", 448, 25, {"model": {"conv_scale": 20.0, "feature_norm": "refit"}}),
 }
 
 

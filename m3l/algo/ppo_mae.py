@@ -43,6 +43,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.utils import explained_variance
 
 from m3l.models.policy import M3LPolicy, amp_context
+from m3l.models.remedies import RefitNorm
 
 
 @contextlib.contextmanager
@@ -130,9 +131,9 @@ class PPOMAE(PPO):
         autograd bookkeeping at all (sb3 only disables gradients); bf16 where enabled comes from
         the policy's ``amp_dtype``. A running feature norm gathers the rollout's states here
         only; :meth:`train` merges them after the update."""
-        norm = self.policy.features_extractor.norm  # model.feature_norm: running (m3l/models/remedies.py)
+        norm = self.policy.features_extractor.norm  # model.feature_norm (m3l/models/remedies.py)
         if norm is not None:
-            norm.tracking = True
+            norm.tracking = norm.gathers
         try:
             with th.inference_mode():
                 return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
@@ -182,13 +183,30 @@ class PPOMAE(PPO):
         (as until 2026-12-20), each merge moved the normalisation between the rollout and its
         update; on the hand (cpu_hand_look, vision-only, seed 0) the first three updates' KL was
         5.1, 3.1 and 2.2 instead of 1.8, 0.24 and 0.05; later, when the statistics settle, the
-        two orders clip alike (~45%, which the separate schedule's MAE steps and the learning
-        rate set: the paper's network clips ~30% there without any norm)."""
+        two orders clip alike (~45-51%, where the paper's network clips ~24% on the same env and
+        seed: the remedy, not the schedule, doubles it). A refit norm is re-measured there too."""
         with torch_threads(self.update_threads):
             self._train_epochs()
-        norm = self.policy.features_extractor.norm
-        if norm is not None:
-            norm.commit()
+            norm = self.policy.features_extractor.norm
+            if isinstance(norm, RefitNorm):
+                norm.fit(self._rollout_pooled())
+            elif norm is not None:
+                norm.commit()
+
+    def _rollout_pooled(self) -> th.Tensor:
+        """The pooled features (before the norm) of the rollout's states, through the encoder as
+        the update left it: what ``model.feature_norm: refit`` standardises the next rollout by.
+        Batches in buffer order through sb3's ``_get_samples`` (after the update's ``get``), no
+        random draw."""
+        extractor, buffer = self.policy.features_extractor, self.rollout_buffer
+        self.policy.set_training_mode(False)
+        pooled = []
+        with th.inference_mode(), self._autocast():
+            for part in self._chunks(buffer.buffer_size * buffer.n_envs, self.batch_size):
+                obs = buffer._get_samples(np.arange(part.start, part.stop)).observations
+                tokens = extractor.encoder.tokenize(extractor.encoder.split_obs(obs), extractor.streams)
+                pooled.append(extractor.pooled_from_tokens(tokens).float())
+        return th.cat(pooled)
 
     def _train_epochs(self) -> None:
         self.policy.set_training_mode(True)

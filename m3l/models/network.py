@@ -45,8 +45,9 @@ class NetworkConfig:
     # actor_critic_layers they live in the model block; absent, each is the paper's network.
 
     @property
-    def feature_norm(self) -> Literal["none", "running"]:
-        """``running``: pooled features standardised by running statistics (RunningNorm)."""
+    def feature_norm(self) -> Literal["none", "running", "refit"]:
+        """Pooled features standardised by running statistics (``running``: RunningNorm) or by
+        statistics re-measured after each update (``refit``: RefitNorm)."""
         return self.model.get("feature_norm") or "none"
 
     @property

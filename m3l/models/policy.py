@@ -19,7 +19,7 @@ from torch import nn
 from m3l.models.encoder import MultimodalEncoder, Transformer, attention_groups
 from m3l.models.mae import MAE
 from m3l.models.network import NetworkConfig, resolve_part
-from m3l.models.remedies import RunningNorm
+from m3l.models.remedies import FEATURE_NORMS
 
 
 def _num_tactile(space: spaces.Dict) -> int:
@@ -65,7 +65,8 @@ class M3LExtractor(BaseFeaturesExtractor):
         self.streams = encoder.streams if network.policy_streams == "all" else ["image"]
         self.groups = attention_groups(self.streams, network.attention)
         # A remedy (m3l/models/remedies.py), built last: unset, it adds nothing to the state dict.
-        self.norm = RunningNorm(self.features_dim) if network.feature_norm == "running" else None
+        norm = FEATURE_NORMS.get(network.feature_norm)
+        self.norm = None if norm is None else norm(self.features_dim)
 
     @property
     def policy_transformers(self) -> nn.ModuleList:
@@ -80,9 +81,13 @@ class M3LExtractor(BaseFeaturesExtractor):
         """Unmasked encoder output over the policy's streams, (B, N, dim), groups concatenated."""
         return torch.cat([self.encoder(torch.cat([tokens[s] for s in g], dim=1)) for g in self.groups], 1)
 
-    def features_from_tokens(self, tokens: dict[str, torch.Tensor]) -> torch.Tensor:
+    def pooled_from_tokens(self, tokens: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The pooled features before a feature norm (what ``RefitNorm`` is fitted on)."""
         z = self.encode(tokens)
-        features = torch.cat([layer(z).mean(dim=1) for layer in self.policy_transformers], dim=1)
+        return torch.cat([layer(z).mean(dim=1) for layer in self.policy_transformers], dim=1)
+
+    def features_from_tokens(self, tokens: dict[str, torch.Tensor]) -> torch.Tensor:
+        features = self.pooled_from_tokens(tokens)
         return features if self.norm is None else self.norm(features.float())
 
     def pooled(self, features: torch.Tensor) -> torch.Tensor:

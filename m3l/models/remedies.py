@@ -11,6 +11,9 @@ hashes are unchanged (docs/evidence/look_probes/ has the probes that chose among
 
 * ``feature_norm: running``: :class:`RunningNorm` on the pooled features, so that the heads see
   their variation across states at unit scale, however small it is next to their mean.
+* ``feature_norm: refit``: :class:`RefitNorm`, the same standardisation with statistics re-measured
+  after every update on the last rollout's states as the updated encoder sees them, so that a drift
+  of the features common to all states does not enter the statistics as variance.
 * ``conv_scale``: a learned scalar on the early-conv outputs, initialised at the given value, so
   that the state-dependent part of a token starts comparable to the embeddings.
 
@@ -46,6 +49,9 @@ class RunningNorm(nn.Module):
     initialisation) and above float32's rounding of features of size ~1, so a constant dimension
     stays finite.
     """
+
+    gathers = True
+    """Whether the learner's rollouts feed the statistics (``tracking``); :class:`RefitNorm` does not."""
 
     def __init__(self, dim: int, eps: float = 1e-10, window: int = FEATURE_NORM_WINDOW) -> None:
         super().__init__()
@@ -87,4 +93,34 @@ class RunningNorm(nn.Module):
         return y * torch.sqrt(self.var + self.eps) + self.mean
 
 
-__all__ = ["FEATURE_NORM_WINDOW", "RunningNorm"]
+class RefitNorm(RunningNorm):
+    """A :class:`RunningNorm` whose statistics the learner re-measures after every update, on the
+    states of the rollout just used, through the encoder as the update left it (:meth:`fit`).
+
+    Why: a running average mixes features from encoders that no longer exist. On the door the
+    pooled features move between updates by far more than they vary across states (measured: the
+    same states moved by 83x their spread over 5 updates), so the running variance is mostly that
+    drift and the running norm's std stayed 120-240x the features' spread: the heads still saw a
+    near-constant input (docs/evidence/cpu_door_look/). Re-measured with the current encoder, the
+    drift is in the mean, not in the variance, and the heads see the state-dependent part at unit
+    scale. The statistics stay fixed during a rollout, during the update that follows it (PPO's
+    ratio starts at 1) and in evaluation, as for the running norm; nothing is gathered during the
+    rollout. The cost is one forward pass of the rollout's states per update, no backward.
+    """
+
+    gathers = False
+
+    @torch.no_grad()
+    def fit(self, x: torch.Tensor) -> None:
+        """Replace the statistics by the moments of ``x`` (pooled features before the norm)."""
+        x = x.detach().float()
+        self.mean.copy_(x.mean(0))
+        self.var.copy_(x.var(0, unbiased=False))
+        self.count.fill_(x.shape[0])
+
+
+FEATURE_NORMS: dict[str, type[RunningNorm]] = {"running": RunningNorm, "refit": RefitNorm}
+"""``model.feature_norm``'s values and the module each builds."""
+
+
+__all__ = ["FEATURE_NORMS", "FEATURE_NORM_WINDOW", "RefitNorm", "RunningNorm"]

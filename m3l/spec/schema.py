@@ -130,8 +130,9 @@ class ModelConfig(Strict):
     log_std_init: float = 0.0
     # Remedies for blind policy features at small budgets (m3l/models/remedies.py); each None is
     # the paper's network and stays out of the run's config and hash (REMEDY_KEYS).
-    feature_norm: Literal["running"] | None = Field(
-        None, description="running: standardise the pooled policy features by running statistics")
+    feature_norm: Literal["running", "refit"] | None = Field(
+        None, description="standardise the pooled policy features by running statistics (running) "
+                          "or by the last rollout's, re-measured after each update (refit)")
     conv_scale: float | None = Field(
         None, gt=0, description="a learned scale on the early-conv outputs, initialised at this value")
 
