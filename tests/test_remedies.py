@@ -98,7 +98,8 @@ def test_conv_scale_multiplies_the_early_conv_outputs_and_learns():
     assert encoders[1].conv_scale.grad is not None and encoders[1].conv_scale.grad != 0
 
 
-def test_each_update_sees_the_statistics_its_rollout_acted_with():
+@pytest.mark.parametrize("feature_norm", ["running", "refit", "reference"])
+def test_each_update_sees_the_statistics_its_rollout_acted_with(feature_norm):
     """PPO's ratio must start at 1: the buffer's log-probabilities, recomputed before the update,
     are the rollout's own. The rollout's states join the statistics only after the update."""
     from m3l.runs.train import build_model, make_training_env
@@ -106,7 +107,7 @@ def test_each_update_sees_the_statistics_its_rollout_acted_with():
     cfg = parse_spec({"experiment": "r", "tasks": ["fake"], "methods": ["m3l"], "seeds": [0],
                       "train": {"n_envs": 2, "rollout": 32, "batch_size": 16, "n_epochs": 1, "total_steps": 96,
                                 "checkpoint_every": 32, "torch_threads": 1},
-                      "model": {**TINY_MODEL, "feature_norm": "running"},
+                      "model": {**TINY_MODEL, "feature_norm": feature_norm},
                       "env": {"vec_env": "dummy", "max_episode_steps": 12}}).runs()[0]
     env = make_training_env(cfg)
     model = build_model(cfg, env)
@@ -122,8 +123,10 @@ def test_each_update_sees_the_statistics_its_rollout_acted_with():
         assert torch.allclose(log_prob, data.old_log_prob, atol=1e-5), (log_prob - data.old_log_prob).abs().max()
         counts.append(float(norm.count))
         model.train()
-    # each rollout's states (and sb3's bootstrap forwards at truncations) merged after its update
-    assert counts[0] == 0 and counts[0] < counts[1] < counts[2]
+    if feature_norm == "running":  # each rollout's states (and sb3's bootstrap forwards) merged after its update
+        assert counts[0] == 0 and counts[0] < counts[1] < counts[2]
+    else:  # the identity until the first update, then the rollout's or the reference states
+        assert counts == [0, 32, 32]
     env.close()
 
 
@@ -198,3 +201,36 @@ def test_refit_norm_follows_a_drift_that_a_running_norm_counts_as_variance():
     assert (running.var.sqrt() / spread).min() > 40
     assert torch.allclose(refit.var.sqrt(), spread, rtol=1e-3)
     assert refit(x + 1.0).std(0, unbiased=False).sub(1).abs().max() < 1e-3
+
+
+def test_reference_norm_cancels_a_drift_common_to_all_states_at_once():
+    """The reference states pass through the weights as they are now, so a shift of every
+    state's pooled features (here: the policy layer's closing LayerNorm bias) cancels in the very
+    next forward; the statistics are re-measured only when the weights changed."""
+    from m3l.models.remedies import ReferenceNorm
+
+    env, model, callback = _tiny_learner("reference")
+    extractor = model.policy.features_extractor
+    norm = extractor.norm
+    assert isinstance(norm, ReferenceNorm) and not bool(norm.captured)
+    assert model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
+    assert torch.equal(norm.mean, torch.zeros_like(norm.mean))  # the identity during the first rollout
+    model.train()
+    assert bool(norm.captured)
+    obs = model.rollout_buffer._get_samples(np.arange(0, 32, 2)).observations
+    reference = features(model.policy, norm.reference())
+    assert reference.mean(0).abs().max() < 1e-3 and (reference.std(0, unbiased=False) - 1).abs().max() < 1e-2
+    before, key = features(model.policy, obs), norm.measured_at
+    stats_before = norm.mean.clone(), norm.var.clone()
+    features(model.policy, obs)
+    assert norm.measured_at == key  # same weights: not measured again
+    with torch.no_grad():
+        extractor.policy_transformers[0].norm.bias.add_(1.0)  # every state's features move by 1
+    after = features(model.policy, obs)
+    assert norm.measured_at != key
+    assert torch.allclose(after, before, atol=1e-3), (after - before).abs().max()
+    # statistics fixed before the shift (a running or refit norm within an update) see it whole
+    mean, var = stats_before
+    stale = (extractor.pooled(after) - mean) / torch.sqrt(var + norm.eps)
+    assert (stale - before).abs().min() > 10
+    env.close()

@@ -78,6 +78,7 @@ CASES = {  # task, vec env, total steps, episode length, env options
     "door": ("door", "dummy", 384, 40, {"pad_resolution": 8}),
     # the refit norm's statistics come from the rollout after the update: they must resume too
     "fake-refit-norm": ("fake", "dummy", 448, 25, {"model": {"conv_scale": 20.0, "feature_norm": "refit"}}),
+    "fake-reference-norm": ("fake", "dummy", 448, 25, {"model": {"conv_scale": 20.0, "feature_norm": "reference"}}),
 }
 
 

@@ -43,7 +43,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.utils import explained_variance
 
 from m3l.models.policy import M3LPolicy, amp_context
-from m3l.models.remedies import RefitNorm
+from m3l.models.remedies import ReferenceNorm, RefitNorm
 
 
 @contextlib.contextmanager
@@ -190,8 +190,21 @@ class PPOMAE(PPO):
             norm = self.policy.features_extractor.norm
             if isinstance(norm, RefitNorm):
                 norm.fit(self._rollout_pooled())
+            elif isinstance(norm, ReferenceNorm):
+                self._capture_reference(norm)
             elif norm is not None:
                 norm.commit()
+
+    def _capture_reference(self, norm: ReferenceNorm) -> None:
+        """After the first update, ``model.feature_norm: reference`` keeps its reference states:
+        evenly spread over the first rollout (env-major, as sb3 flattens it)."""
+        if bool(norm.captured):
+            return
+        buffer = self.rollout_buffer
+        rows = np.linspace(0, buffer.buffer_size * buffer.n_envs - 1, norm.size).round().astype(np.int64)
+        norm.capture(buffer._get_samples(rows).observations)
+        with self._autocast():
+            self.policy.features_extractor.measure_reference()
 
     def _rollout_pooled(self) -> th.Tensor:
         """The pooled features (before the norm) of the rollout's states, through the encoder as

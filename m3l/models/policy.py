@@ -19,7 +19,7 @@ from torch import nn
 from m3l.models.encoder import MultimodalEncoder, Transformer, attention_groups
 from m3l.models.mae import MAE
 from m3l.models.network import NetworkConfig, resolve_part
-from m3l.models.remedies import FEATURE_NORMS
+from m3l.models.remedies import FEATURE_NORMS, ReferenceNorm
 
 
 def _num_tactile(space: spaces.Dict) -> int:
@@ -66,7 +66,7 @@ class M3LExtractor(BaseFeaturesExtractor):
         self.groups = attention_groups(self.streams, network.attention)
         # A remedy (m3l/models/remedies.py), built last: unset, it adds nothing to the state dict.
         norm = FEATURE_NORMS.get(network.feature_norm)
-        self.norm = None if norm is None else norm(self.features_dim)
+        self.norm = None if norm is None else norm.for_extractor(self.features_dim, observation_space)
 
     @property
     def policy_transformers(self) -> nn.ModuleList:
@@ -88,7 +88,26 @@ class M3LExtractor(BaseFeaturesExtractor):
 
     def features_from_tokens(self, tokens: dict[str, torch.Tensor]) -> torch.Tensor:
         features = self.pooled_from_tokens(tokens)
-        return features if self.norm is None else self.norm(features.float())
+        if self.norm is None:
+            return features
+        if isinstance(self.norm, ReferenceNorm):
+            self.measure_reference()
+        return self.norm(features.float())
+
+    def measure_reference(self) -> None:
+        """A reference norm's statistics through the weights as they are now, unless they were
+        measured through these very weights (the parameters' versions say so; an optimizer step
+        or a load bumps them): once per rollout, per update step, per evaluated checkpoint."""
+        norm = self.norm
+        if not bool(norm.captured):
+            return
+        key = tuple(p._version for p in self.parameters())
+        if key == norm.measured_at:
+            return
+        with torch.no_grad():
+            tokens = self.encoder.tokenize(self.encoder.split_obs(norm.reference()), self.streams)
+            norm.fit(self.pooled_from_tokens(tokens))
+        norm.measured_at = key
 
     def pooled(self, features: torch.Tensor) -> torch.Tensor:
         """The pooled features before a running norm (``model.feature_norm``), from its output:

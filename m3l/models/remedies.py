@@ -14,6 +14,9 @@ hashes are unchanged (docs/evidence/look_probes/ has the probes that chose among
 * ``feature_norm: refit``: :class:`RefitNorm`, the same standardisation with statistics re-measured
   after every update on the last rollout's states as the updated encoder sees them, so that a drift
   of the features common to all states does not enter the statistics as variance.
+* ``feature_norm: reference``: :class:`ReferenceNorm`, statistics of a fixed set of reference
+  states measured through the current weights at every minibatch, so that the drift cancels
+  within an update too.
 * ``conv_scale``: a learned scalar on the early-conv outputs, initialised at the given value, so
   that the state-dependent part of a token starts comparable to the embeddings.
 
@@ -24,6 +27,9 @@ pooling with a learned query (at initialisation it is the mean, and 512 steps di
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
 import torch
 from torch import nn
 
@@ -52,6 +58,11 @@ class RunningNorm(nn.Module):
 
     gathers = True
     """Whether the learner's rollouts feed the statistics (``tracking``); :class:`RefitNorm` does not."""
+
+    @classmethod
+    def for_extractor(cls, dim: int, observation_space: Any) -> RunningNorm:
+        """The norm an extractor with ``dim`` pooled features and this observation space builds."""
+        return cls(dim)
 
     def __init__(self, dim: int, eps: float = 1e-10, window: int = FEATURE_NORM_WINDOW) -> None:
         super().__init__()
@@ -119,8 +130,78 @@ class RefitNorm(RunningNorm):
         self.count.fill_(x.shape[0])
 
 
-FEATURE_NORMS: dict[str, type[RunningNorm]] = {"running": RunningNorm, "refit": RefitNorm}
+REFERENCE_STATES = 32
+"""States in :class:`ReferenceNorm`'s reference set: enough for per-dimension moments, few enough
+that measuring them costs ~10% of an update at the CPU scale's minibatches."""
+
+
+class ReferenceNorm(RunningNorm):
+    """Centre and scale features by those of a fixed set of reference states under the current
+    encoder (Salimans et al. 2016's virtual batch normalisation), no gradient through them.
+
+    Why: on the door the pooled features of the same states moved between checkpoints 5 updates
+    apart by 110-200x their spread across states, while their state-dependent part changed by
+    0.4-0.7x of it (measured on cpu_door_look's vision-only remedy run): the drift is common to
+    all states. A running norm counts that drift as variance (its std was 120-240x the spread,
+    the heads saw a near-constant input); statistics re-measured once per update (``refit``)
+    follow it only between updates, and within an update the encoder's steps moved the heads'
+    standardised input by many units (KL 1-4 per update). Measured through the current weights
+    at every minibatch, the reference states carry the same common part as the batch, so it
+    cancels, step by step.
+
+    The reference states are taken from the first rollout, evenly spread over it, after the first
+    update (:meth:`capture`); until then the norm is the identity and the first rollout is the
+    paper's. They are buffers, so checkpoints and resumes carry them. The statistics are
+    re-measured whenever the weights have changed since the last measurement (the extractor
+    keys them on the parameters' versions); ``mean`` and ``var`` hold the latest, so
+    :meth:`undo` and the look diagnostics work as for the other norms. Cost: a forward pass of
+    the reference states per minibatch of an update, once per rollout and once per evaluated
+    checkpoint, no backward.
+    """
+
+    gathers = False
+
+    @classmethod
+    def for_extractor(cls, dim: int, observation_space: Any) -> ReferenceNorm:
+        return cls(dim, observation_space)
+
+    def __init__(self, dim: int, observation_space: Any, size: int = REFERENCE_STATES, eps: float = 1e-10) -> None:
+        super().__init__(dim, eps)
+        self.size, self.keys = size, list(observation_space.spaces)
+        for key, space in observation_space.spaces.items():
+            self.register_buffer(f"reference_{key}", torch.zeros((size, *space.shape), dtype=_torch_dtype(space.dtype)))
+        self.register_buffer("captured", torch.zeros((), dtype=torch.bool))
+        self.measured_at: tuple | None = None
+
+    def reference(self) -> dict[str, torch.Tensor]:
+        return {key: getattr(self, f"reference_{key}") for key in self.keys}
+
+    @torch.no_grad()
+    def capture(self, obs: dict[str, torch.Tensor]) -> None:
+        """Keep ``size`` of these states, evenly spread, as the reference set."""
+        n = len(next(iter(obs.values())))
+        rows = torch.linspace(0, n - 1, self.size).round().long()
+        for key, value in self.reference().items():
+            value.copy_(obs[key][rows].to(value.dtype))
+        self.captured.fill_(True)
+        self.measured_at = None
+
+    @torch.no_grad()
+    def fit(self, x: torch.Tensor) -> None:
+        """The reference states' pooled features under the current weights become the statistics."""
+        x = x.detach().float()
+        self.mean.copy_(x.mean(0))
+        self.var.copy_(x.var(0, unbiased=False))
+        self.count.fill_(x.shape[0])
+
+
+def _torch_dtype(dtype: Any) -> torch.dtype:
+    return torch.from_numpy(np.zeros(0, dtype=dtype)).dtype
+
+
+FEATURE_NORMS: dict[str, type[RunningNorm]] = {"running": RunningNorm, "refit": RefitNorm,
+                                              "reference": ReferenceNorm}
 """``model.feature_norm``'s values and the module each builds."""
 
 
-__all__ = ["FEATURE_NORMS", "FEATURE_NORM_WINDOW", "RefitNorm", "RunningNorm"]
+__all__ = ["FEATURE_NORMS", "FEATURE_NORM_WINDOW", "REFERENCE_STATES", "ReferenceNorm", "RefitNorm", "RunningNorm"]
