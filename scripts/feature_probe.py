@@ -23,7 +23,8 @@ makes of the state), and one more number says whether the norm does its job: its
 the features' std across these states (median over dimensions). Near 1, the heads see the state at
 unit scale; far above 1, the norm's variance is mostly the features' drift from one update to the
 next (its statistics span several rollouts, each under another encoder), and the standardised
-features still barely move (docs/evidence/cpu_door_look/).
+features still barely move (docs/evidence/cpu_door_look/). With ``feature_norm: reference`` the
+norm's std is that of its reference states through the checkpoint's weights.
 """
 
 from __future__ import annotations
@@ -109,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{path.name}: {r['states']} states; features vary by {r['feature_variation']:.2e} of their "
               f"magnitude; value std {r['value_std']:.2e}; mean-action std per dim {r['action_mean_std']}; "
               f"linear probe of the state, held-out R^2 {r['state_probe_r2']:.3f}"
-              + (f"; running norm's std {r['norm_scale']:.3g}x the features' std across these states"
+              + (f"; the feature norm's std {r['norm_scale']:.3g}x the features' std across these states"
                  if np.isfinite(r["norm_scale"]) else ""))
     return 0
 

@@ -244,18 +244,14 @@ CONFIG_HASHES = {  # spec file -> {run id: config hash}, in the order Spec.runs(
     },
     "cpu_door_look": {
         "door/m3l/remedy/seed0": "f9342168d8b57f7b",
-        "door/m3l/refit/seed0": "e4cbbcdbe4528909",
         "door/m3l/reference/seed0": "4ded277f3dae9329",
         "door/vision_only/remedy/seed0": "7f8cf72a1d578bbb",
-        "door/vision_only/refit/seed0": "714222b082bbc41e",
         "door/vision_only/reference/seed0": "2924468f2df2ccf9",
     },
     "cpu_door_look_long": {
         "door/m3l/remedy/seed0": "eed6f47cb3adfd6d",
-        "door/m3l/refit/seed0": "b8c36f68dcfcb9c5",
         "door/m3l/reference/seed0": "05189381dca05b3e",
         "door/vision_only/remedy/seed0": "076179dc0696b40c",
-        "door/vision_only/refit/seed0": "f9fa2df86e1e3450",
         "door/vision_only/reference/seed0": "4253553166ae5784",
     },
 }
@@ -440,18 +436,14 @@ RUN_DIRS = {  # spec file -> run directories under results/, in the order Spec.r
     ],
     "cpu_door_look": [
         "results/cpu_door_look/door/m3l/remedy/seed0",
-        "results/cpu_door_look/door/m3l/refit/seed0",
         "results/cpu_door_look/door/m3l/reference/seed0",
         "results/cpu_door_look/door/vision_only/remedy/seed0",
-        "results/cpu_door_look/door/vision_only/refit/seed0",
         "results/cpu_door_look/door/vision_only/reference/seed0",
     ],
     "cpu_door_look_long": [
         "results/cpu_door_look_long/door/m3l/remedy/seed0",
-        "results/cpu_door_look_long/door/m3l/refit/seed0",
         "results/cpu_door_look_long/door/m3l/reference/seed0",
         "results/cpu_door_look_long/door/vision_only/remedy/seed0",
-        "results/cpu_door_look_long/door/vision_only/refit/seed0",
         "results/cpu_door_look_long/door/vision_only/reference/seed0",
     ],
 }

@@ -98,7 +98,7 @@ def test_conv_scale_multiplies_the_early_conv_outputs_and_learns():
     assert encoders[1].conv_scale.grad is not None and encoders[1].conv_scale.grad != 0
 
 
-@pytest.mark.parametrize("feature_norm", ["running", "refit", "reference"])
+@pytest.mark.parametrize("feature_norm", ["running", "reference"])
 def test_each_update_sees_the_statistics_its_rollout_acted_with(feature_norm):
     """PPO's ratio must start at 1: the buffer's log-probabilities, recomputed before the update,
     are the rollout's own. The rollout's states join the statistics only after the update."""
@@ -125,7 +125,7 @@ def test_each_update_sees_the_statistics_its_rollout_acted_with(feature_norm):
         model.train()
     if feature_norm == "running":  # each rollout's states (and sb3's bootstrap forwards) merged after its update
         assert counts[0] == 0 and counts[0] < counts[1] < counts[2]
-    else:  # the identity until the first update, then the rollout's or the reference states
+    else:  # the identity until the first update, then the reference states
         assert counts == [0, 32, 32]
     env.close()
 
@@ -159,50 +159,6 @@ def _tiny_learner(feature_norm: str):
     return env, model, callback
 
 
-def test_refit_norm_is_the_last_rollouts_moments_under_the_updated_encoder():
-    """After each update the statistics are those of the rollout's states as the encoder now
-    sees them, so those states come out standardised; a running norm, fed the same rollout
-    through the encoder that acted, does not match the updated encoder's features."""
-    from m3l.models.remedies import RefitNorm
-
-    env, model, callback = _tiny_learner("refit")
-    norm = model.policy.features_extractor.norm
-    assert isinstance(norm, RefitNorm)
-    for _ in range(2):
-        assert model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
-        assert not norm._pending  # nothing gathered while acting
-        params = [p.detach().clone() for p in model.policy.parameters()]
-        mean, var = norm.mean.clone(), norm.var.clone()
-        model.train()
-        assert any(not torch.equal(a, b) for a, b in zip(params, model.policy.parameters()))
-        assert not torch.equal(norm.mean, mean) and not torch.equal(norm.var, var)
-        buffer = model.rollout_buffer
-        n = buffer.buffer_size * buffer.n_envs
-        obs = buffer._get_samples(np.arange(n)).observations
-        out = features(model.policy, obs)  # the rollout's states through the updated policy
-        assert float(norm.count) == len(out) == n == 32
-        assert out.mean(0).abs().max() < 1e-3, out.mean(0).abs().max()
-        assert (out.std(0, unbiased=False) - 1).abs().max() < 1e-2
-    env.close()
-
-
-def test_refit_norm_follows_a_drift_that_a_running_norm_counts_as_variance():
-    """A shift of every state's features by the same vector between two rollouts: the running
-    norm's variance absorbs it (its std grows past the features' spread, the heads' input shrinks),
-    the refit norm's does not."""
-    from m3l.models.remedies import RefitNorm, RunningNorm
-
-    x = torch.randn(256, 8) * 0.01 + 1.0
-    running, refit = RunningNorm(8, window=10_000), RefitNorm(8)
-    for shift in (0.0, 1.0):  # the features move by 100x their spread
-        running.update(x + shift)
-        refit.fit(x + shift)
-    spread = x.std(0, unbiased=False)
-    assert (running.var.sqrt() / spread).min() > 40
-    assert torch.allclose(refit.var.sqrt(), spread, rtol=1e-3)
-    assert refit(x + 1.0).std(0, unbiased=False).sub(1).abs().max() < 1e-3
-
-
 def test_reference_norm_cancels_a_drift_common_to_all_states_at_once():
     """The reference states pass through the weights as they are now, so a shift of every
     state's pooled features (here: the policy layer's closing LayerNorm bias) cancels in the very
@@ -229,7 +185,7 @@ def test_reference_norm_cancels_a_drift_common_to_all_states_at_once():
     after = features(model.policy, obs)
     assert norm.measured_at != key
     assert torch.allclose(after, before, atol=1e-3), (after - before).abs().max()
-    # statistics fixed before the shift (a running or refit norm within an update) see it whole
+    # statistics fixed before the shift (a running norm within an update) see it whole
     mean, var = stats_before
     stale = (extractor.pooled(after) - mean) / torch.sqrt(var + norm.eps)
     assert (stale - before).abs().min() > 10

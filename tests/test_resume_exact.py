@@ -76,8 +76,7 @@ CASES = {  # task, vec env, total steps, episode length, env options
     "insertion": ("insertion", "dummy", 384, 40, {"pad_resolution": 8, "kwargs": {"look": "fast"}}),
     "hand": ("hand", "dummy", 384, 40, {}),
     "door": ("door", "dummy", 384, 40, {"pad_resolution": 8}),
-    # the refit norm's statistics come from the rollout after the update: they must resume too
-    "fake-refit-norm": ("fake", "dummy", 448, 25, {"model": {"conv_scale": 20.0, "feature_norm": "refit"}}),
+    # the reference norm's reference states are taken after the first update: they must resume too
     "fake-reference-norm": ("fake", "dummy", 448, 25, {"model": {"conv_scale": 20.0, "feature_norm": "reference"}}),
 }
 

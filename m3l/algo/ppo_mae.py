@@ -43,7 +43,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.utils import explained_variance
 
 from m3l.models.policy import M3LPolicy, amp_context
-from m3l.models.remedies import ReferenceNorm, RefitNorm
+from m3l.models.remedies import ReferenceNorm
 
 
 @contextlib.contextmanager
@@ -184,13 +184,12 @@ class PPOMAE(PPO):
         update; on the hand (cpu_hand_look, vision-only, seed 0) the first three updates' KL was
         5.1, 3.1 and 2.2 instead of 1.8, 0.24 and 0.05; later, when the statistics settle, the
         two orders clip alike (~45-51%, where the paper's network clips ~24% on the same env and
-        seed: the remedy, not the schedule, doubles it). A refit norm is re-measured there too."""
+        seed: the remedy, not the schedule, doubles it). A reference norm keeps its reference
+        states there, after the first update."""
         with torch_threads(self.update_threads):
             self._train_epochs()
             norm = self.policy.features_extractor.norm
-            if isinstance(norm, RefitNorm):
-                norm.fit(self._rollout_pooled())
-            elif isinstance(norm, ReferenceNorm):
+            if isinstance(norm, ReferenceNorm):
                 self._capture_reference(norm)
             elif norm is not None:
                 norm.commit()
@@ -205,21 +204,6 @@ class PPOMAE(PPO):
         norm.capture(buffer._get_samples(rows).observations)
         with self._autocast():
             self.policy.features_extractor.measure_reference()
-
-    def _rollout_pooled(self) -> th.Tensor:
-        """The pooled features (before the norm) of the rollout's states, through the encoder as
-        the update left it: what ``model.feature_norm: refit`` standardises the next rollout by.
-        Batches in buffer order through sb3's ``_get_samples`` (after the update's ``get``), no
-        random draw."""
-        extractor, buffer = self.policy.features_extractor, self.rollout_buffer
-        self.policy.set_training_mode(False)
-        pooled = []
-        with th.inference_mode(), self._autocast():
-            for part in self._chunks(buffer.buffer_size * buffer.n_envs, self.batch_size):
-                obs = buffer._get_samples(np.arange(part.start, part.stop)).observations
-                tokens = extractor.encoder.tokenize(extractor.encoder.split_obs(obs), extractor.streams)
-                pooled.append(extractor.pooled_from_tokens(tokens).float())
-        return th.cat(pooled)
 
     def _train_epochs(self) -> None:
         self.policy.set_training_mode(True)

@@ -45,10 +45,9 @@ class NetworkConfig:
     # actor_critic_layers they live in the model block; absent, each is the paper's network.
 
     @property
-    def feature_norm(self) -> Literal["none", "running", "refit", "reference"]:
-        """Pooled features standardised by running statistics (``running``: RunningNorm), by
-        statistics re-measured after each update (``refit``: RefitNorm) or by reference states'
-        under the current weights (``reference``: ReferenceNorm)."""
+    def feature_norm(self) -> Literal["none", "running", "reference"]:
+        """Pooled features standardised by running statistics (``running``: RunningNorm) or by
+        reference states' under the current weights (``reference``: ReferenceNorm)."""
         return self.model.get("feature_norm") or "none"
 
     @property

@@ -82,7 +82,7 @@ class M3LExtractor(BaseFeaturesExtractor):
         return torch.cat([self.encoder(torch.cat([tokens[s] for s in g], dim=1)) for g in self.groups], 1)
 
     def pooled_from_tokens(self, tokens: dict[str, torch.Tensor]) -> torch.Tensor:
-        """The pooled features before a feature norm (what ``RefitNorm`` is fitted on)."""
+        """The pooled features before a feature norm (what ``ReferenceNorm`` is measured on)."""
         z = self.encode(tokens)
         return torch.cat([layer(z).mean(dim=1) for layer in self.policy_transformers], dim=1)
 

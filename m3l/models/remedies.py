@@ -11,18 +11,17 @@ hashes are unchanged (docs/evidence/look_probes/ has the probes that chose among
 
 * ``feature_norm: running``: :class:`RunningNorm` on the pooled features, so that the heads see
   their variation across states at unit scale, however small it is next to their mean.
-* ``feature_norm: refit``: :class:`RefitNorm`, the same standardisation with statistics re-measured
-  after every update on the last rollout's states as the updated encoder sees them, so that a drift
-  of the features common to all states does not enter the statistics as variance.
 * ``feature_norm: reference``: :class:`ReferenceNorm`, statistics of a fixed set of reference
   states measured through the current weights at every minibatch, so that the drift cancels
   within an update too.
 * ``conv_scale``: a learned scalar on the early-conv outputs, initialised at the given value, so
   that the state-dependent part of a token starts comparable to the embeddings.
 
-Two more candidates were probed and dropped (docs/evidence/look_probes/): a smaller init of the
-modality embedding (the sin-cos positions, not the embedding, dominate the token) and attention
-pooling with a learned query (at initialisation it is the mean, and 512 steps did not move it).
+Three more candidates were probed and dropped (docs/evidence/look_probes/): a smaller init of the
+modality embedding (the sin-cos positions, not the embedding, dominate the token), attention
+pooling with a learned query (at initialisation it is the mean, and 512 steps did not move it),
+and statistics re-measured on each rollout after its update (``refit``: the policy looked, but
+within each update the drift moved its standardised input so far that PPO's KL was 1.4-4).
 """
 
 from __future__ import annotations
@@ -104,32 +103,6 @@ class RunningNorm(nn.Module):
         return y * torch.sqrt(self.var + self.eps) + self.mean
 
 
-class RefitNorm(RunningNorm):
-    """A :class:`RunningNorm` whose statistics the learner re-measures after every update, on the
-    states of the rollout just used, through the encoder as the update left it (:meth:`fit`).
-
-    Why: a running average mixes features from encoders that no longer exist. On the door the
-    pooled features move between updates by far more than they vary across states (measured: the
-    same states moved by 83x their spread over 5 updates), so the running variance is mostly that
-    drift and the running norm's std stayed 120-240x the features' spread: the heads still saw a
-    near-constant input (docs/evidence/cpu_door_look/). Re-measured with the current encoder, the
-    drift is in the mean, not in the variance, and the heads see the state-dependent part at unit
-    scale. The statistics stay fixed during a rollout, during the update that follows it (PPO's
-    ratio starts at 1) and in evaluation, as for the running norm; nothing is gathered during the
-    rollout. The cost is one forward pass of the rollout's states per update, no backward.
-    """
-
-    gathers = False
-
-    @torch.no_grad()
-    def fit(self, x: torch.Tensor) -> None:
-        """Replace the statistics by the moments of ``x`` (pooled features before the norm)."""
-        x = x.detach().float()
-        self.mean.copy_(x.mean(0))
-        self.var.copy_(x.var(0, unbiased=False))
-        self.count.fill_(x.shape[0])
-
-
 REFERENCE_STATES = 32
 """States in :class:`ReferenceNorm`'s reference set: enough for per-dimension moments, few enough
 that measuring them costs ~10% of an update at the CPU scale's minibatches."""
@@ -143,9 +116,9 @@ class ReferenceNorm(RunningNorm):
     apart by 110-200x their spread across states, while their state-dependent part changed by
     0.4-0.7x of it (measured on cpu_door_look's vision-only remedy run): the drift is common to
     all states. A running norm counts that drift as variance (its std was 120-240x the spread,
-    the heads saw a near-constant input); statistics re-measured once per update (``refit``)
-    follow it only between updates, and within an update the encoder's steps moved the heads'
-    standardised input by many units (KL 1-4 per update). Measured through the current weights
+    the heads saw a near-constant input); statistics re-measured once per update (the dropped
+    ``refit``) follow it only between updates, and within an update the encoder's steps moved
+    the heads' standardised input by many units (KL 1.4-4 per update). Measured through the current weights
     at every minibatch, the reference states carry the same common part as the batch, so it
     cancels, step by step.
 
@@ -199,9 +172,8 @@ def _torch_dtype(dtype: Any) -> torch.dtype:
     return torch.from_numpy(np.zeros(0, dtype=dtype)).dtype
 
 
-FEATURE_NORMS: dict[str, type[RunningNorm]] = {"running": RunningNorm, "refit": RefitNorm,
-                                              "reference": ReferenceNorm}
+FEATURE_NORMS: dict[str, type[RunningNorm]] = {"running": RunningNorm, "reference": ReferenceNorm}
 """``model.feature_norm``'s values and the module each builds."""
 
 
-__all__ = ["FEATURE_NORMS", "FEATURE_NORM_WINDOW", "REFERENCE_STATES", "ReferenceNorm", "RefitNorm", "RunningNorm"]
+__all__ = ["FEATURE_NORMS", "FEATURE_NORM_WINDOW", "REFERENCE_STATES", "ReferenceNorm", "RunningNorm"]

@@ -130,10 +130,9 @@ class ModelConfig(Strict):
     log_std_init: float = 0.0
     # Remedies for blind policy features at small budgets (m3l/models/remedies.py); each None is
     # the paper's network and stays out of the run's config and hash (REMEDY_KEYS).
-    feature_norm: Literal["running", "refit", "reference"] | None = Field(
-        None, description="standardise the pooled policy features by running statistics (running), "
-                          "by the last rollout's re-measured after each update (refit) or by a fixed "
-                          "set of reference states' under the current weights (reference)")
+    feature_norm: Literal["running", "reference"] | None = Field(
+        None, description="standardise the pooled policy features by running statistics (running) "
+                          "or by a fixed set of reference states' under the current weights (reference)")
     conv_scale: float | None = Field(
         None, gt=0, description="a learned scale on the early-conv outputs, initialised at this value")
 

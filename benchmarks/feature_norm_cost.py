@@ -1,12 +1,12 @@
-"""What ``model.feature_norm: refit`` adds to an update: the same learner with the running norm
-and with the refit norm, ``train()`` timed in turns in one process (the machine's load falls on
-both alike), at a spec's real rollout, batch and epochs on synthetic frames.
+"""What each ``model.feature_norm`` costs an update: the same learner with no norm and with each
+norm, ``train()`` timed in turns in one process (the machine's load falls on all alike), at a
+spec's real rollout, batch and epochs on synthetic frames.
 
-The refit norm's extra work is one forward pass of the rollout's states after the update (no
-backward); the running norm's merge is a few vector operations. The figure is the ratio of the
-medians, printed with the CPU.
+The running norm's merge is a few vector operations; the reference norm adds one forward pass of
+its 32 reference states per minibatch (no backward). The figures are the ratios of the medians to no
+norm, printed with the CPU.
 
-    python benchmarks/refit_norm_cost.py [SPEC] [--repeats 3] [KEY=VALUE ...]
+    python benchmarks/feature_norm_cost.py [SPEC] [--repeats 3] [KEY=VALUE ...]
 
 Default spec: experiments/cpu_door_look.yaml (the door's CPU-scale learner: rollout 1200 over 2
 envs, batch 120, 4 epochs).
@@ -33,20 +33,21 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_spec(args.spec, args.overrides).runs()[0]
     t = cfg.train
     learners = {}
-    for norm in ("running", "refit"):
+    for norm in (None, "running", "reference"):
         model = cfg.model.model_copy(update={"feature_norm": norm})
         learner = learner_for(cfg.model_copy(update={"model": model}), "cpu", rollout=t.rollout,
                               n_envs=t.n_envs, n_epochs=t.n_epochs)
         fill_buffer(learner)
-        learners[norm] = learner
+        learners[norm or "none"] = learner
     times = time_updates(learners, "cpu", repeats=args.repeats)
     print(machine_line())
     median = {name: statistics.median(u.seconds) for name, u in times.items()}
     for name, u in times.items():
         print(f"{name}: train() {median[name]:.2f} s (median of {len(u.seconds)}: "
               f"{', '.join(f'{s:.2f}' for s in u.seconds)})")
+    ratios = ", ".join(f"{name} {median[name] / median['none']:.3f}" for name in median if name != "none")
     print(f"{cfg.task}, rollout {t.rollout}, batch {t.batch_size}, {t.n_epochs} epochs: "
-          f"refit / running = {median['refit'] / median['running']:.3f}")
+          f"train() time over no norm's: {ratios}")
     return 0
 
 
