@@ -41,13 +41,14 @@ def main(argv: list[str] | None = None) -> int:
         learners[norm or "none"] = learner
     times = time_updates(learners, "cpu", repeats=args.repeats)
     print(machine_line())
-    median = {name: statistics.median(u.seconds) for name, u in times.items()}
-    for name, u in times.items():
-        print(f"{name}: train() {median[name]:.2f} s (median of {len(u.seconds)}: "
-              f"{', '.join(f'{s:.2f}' for s in u.seconds)})")
-    ratios = ", ".join(f"{name} {median[name] / median['none']:.3f}" for name in median if name != "none")
-    print(f"{cfg.task}, rollout {t.rollout}, batch {t.batch_size}, {t.n_epochs} epochs: "
-          f"train() time over no norm's: {ratios}")
+    for clock in ("seconds", "cpu_seconds"):  # wall, and process CPU (less of the machine's load)
+        median = {name: statistics.median(getattr(u, clock)) for name, u in times.items()}
+        for name, u in times.items():
+            print(f"{name}: train() {median[name]:.2f} {clock} (median of {len(u.seconds)}: "
+                  f"{', '.join(f'{s:.2f}' for s in getattr(u, clock))})")
+        ratios = ", ".join(f"{name} {median[name] / median['none']:.3f}" for name in median if name != "none")
+        print(f"{cfg.task}, rollout {t.rollout}, batch {t.batch_size}, {t.n_epochs} epochs: "
+              f"train() {clock} over no norm's: {ratios}")
     return 0
 
 
