@@ -21,3 +21,10 @@ env:
 
 variants:
   remedy: {model: {conv_scale: 20.0, feature_norm: running}}
+  # The same with the statistics of 32 reference states from the first rollout, measured through
+  # the current weights at every minibatch: with the running norm the door's features drifted
+  # between updates by far more than they vary across states, and that drift became the norm's
+  # variance (std 120-240x the spread); the drift is common to all states (the same states'
+  # features moved by 110-200x their spread between checkpoints, their differences by <1x), so
+  # it cancels here, within an update too.
+  reference: {model: {conv_scale: 20.0, feature_norm: reference}}
