@@ -110,7 +110,7 @@ class M3LExtractor(BaseFeaturesExtractor):
         norm.measured_at = key
 
     def pooled(self, features: torch.Tensor) -> torch.Tensor:
-        """The pooled features before a running norm (``model.feature_norm``), from its output:
+        """The pooled features before a feature norm (``model.feature_norm``), from its output:
         what the encoder makes of the state, which the look diagnostics measure."""
         return features if self.norm is None else self.norm.undo(features)
 

@@ -21,7 +21,7 @@ Three more candidates were probed and dropped (docs/evidence/look_probes/): a sm
 modality embedding (the sin-cos positions, not the embedding, dominate the token), attention
 pooling with a learned query (at initialisation it is the mean, and 512 steps did not move it),
 and statistics re-measured on each rollout after its update (``refit``: the policy looked, but
-within each update the drift moved its standardised input so far that PPO's KL was 1.4-4).
+within each update the drift moved its standardised input so far that PPO's KL was 1.1-4.0).
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ class RunningNorm(nn.Module):
     """
 
     gathers = True
-    """Whether the learner's rollouts feed the statistics (``tracking``); :class:`RefitNorm` does not."""
+    """Whether the learner's rollouts feed the statistics (``tracking``); :class:`ReferenceNorm`'s do not."""
 
     @classmethod
     def for_extractor(cls, dim: int, observation_space: Any) -> RunningNorm:
@@ -105,7 +105,8 @@ class RunningNorm(nn.Module):
 
 REFERENCE_STATES = 32
 """States in :class:`ReferenceNorm`'s reference set: enough for per-dimension moments, few enough
-that measuring them costs ~10% of an update at the CPU scale's minibatches."""
+that measuring them (a forward pass without gradient per minibatch) is a few % of an update at
+the CPU scale's minibatches of 120 (``benchmarks/feature_norm_cost.py``: within its noise)."""
 
 
 class ReferenceNorm(RunningNorm):
@@ -118,9 +119,9 @@ class ReferenceNorm(RunningNorm):
     all states. A running norm counts that drift as variance (its std was 120-240x the spread,
     the heads saw a near-constant input); statistics re-measured once per update (the dropped
     ``refit``) follow it only between updates, and within an update the encoder's steps moved
-    the heads' standardised input by many units (KL 1.4-4 per update). Measured through the current weights
-    at every minibatch, the reference states carry the same common part as the batch, so it
-    cancels, step by step.
+    the heads' standardised input by many units (KL 1.1-4.0 per update). Measured through the
+    current weights at every minibatch, the reference states carry the same common part as the
+    batch, so it cancels, step by step.
 
     The reference states are taken from the first rollout, evenly spread over it, after the first
     update (:meth:`capture`); until then the norm is the identity and the first rollout is the
