@@ -11,6 +11,7 @@ dimension's pattern over the states between the two checkpoints.
 """
 
 import sys
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +46,7 @@ for path in checkpoints:
         features[path.stem] = policy.features_extractor.pooled(f).double().numpy()
 print(f"{run}: {len(frames)} states")
 names = list(features)
-for a, b in zip(names, names[1:]):
+for a, b in pairwise(names):
     fa, fb = features[a], features[b]
     spread, change = fa.std(0), fb - fa
     common = change.mean(0)
