@@ -98,21 +98,27 @@ def test_conv_scale_multiplies_the_early_conv_outputs_and_learns():
     assert encoders[1].conv_scale.grad is not None and encoders[1].conv_scale.grad != 0
 
 
-@pytest.mark.parametrize("feature_norm", ["running", "reference"])
-def test_each_update_sees_the_statistics_its_rollout_acted_with(feature_norm):
-    """PPO's ratio must start at 1: the buffer's log-probabilities, recomputed before the update,
-    are the rollout's own. The rollout's states join the statistics only after the update."""
+def _tiny_learner(feature_norm: str, n_epochs: int = 2):
+    """A learner on the fake env, set up for rollouts and updates called by hand."""
     from m3l.runs.train import build_model, make_training_env
 
     cfg = parse_spec({"experiment": "r", "tasks": ["fake"], "methods": ["m3l"], "seeds": [0],
-                      "train": {"n_envs": 2, "rollout": 32, "batch_size": 16, "n_epochs": 1, "total_steps": 96,
+                      "train": {"n_envs": 2, "rollout": 32, "batch_size": 16, "n_epochs": n_epochs, "total_steps": 96,
                                 "checkpoint_every": 32, "torch_threads": 1},
                       "model": {**TINY_MODEL, "feature_norm": feature_norm},
                       "env": {"vec_env": "dummy", "max_episode_steps": 12}}).runs()[0]
     env = make_training_env(cfg)
     model = build_model(cfg, env)
-    norm = model.policy.features_extractor.norm
     _, callback = model._setup_learn(cfg.train.total_steps, None)
+    return env, model, callback
+
+
+@pytest.mark.parametrize("feature_norm", ["running", "reference"])
+def test_each_update_sees_the_statistics_its_rollout_acted_with(feature_norm):
+    """PPO's ratio must start at 1: the buffer's log-probabilities, recomputed before the update,
+    are the rollout's own. The rollout's states join the statistics only after the update."""
+    env, model, callback = _tiny_learner(feature_norm, n_epochs=1)
+    norm = model.policy.features_extractor.norm
     counts = []
     for _ in range(3):
         assert model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
@@ -143,20 +149,6 @@ def test_the_learner_tracks_the_norm_during_rollouts_only(tmp_path):
     first, last = (load_policy(path)[0].features_extractor.norm for path in list_checkpoints(tmp_path / "run"))
     assert 0 < float(first.count) < float(last.count)  # each rollout's states, and more of them
     assert not last.tracking  # a loaded policy evaluates with fixed statistics
-
-
-def _tiny_learner(feature_norm: str):
-    from m3l.runs.train import build_model, make_training_env
-
-    cfg = parse_spec({"experiment": "r", "tasks": ["fake"], "methods": ["m3l"], "seeds": [0],
-                      "train": {"n_envs": 2, "rollout": 32, "batch_size": 16, "n_epochs": 2, "total_steps": 96,
-                                "checkpoint_every": 32, "torch_threads": 1},
-                      "model": {**TINY_MODEL, "feature_norm": feature_norm},
-                      "env": {"vec_env": "dummy", "max_episode_steps": 12}}).runs()[0]
-    env = make_training_env(cfg)
-    model = build_model(cfg, env)
-    _, callback = model._setup_learn(cfg.train.total_steps, None)
-    return env, model, callback
 
 
 def test_reference_norm_cancels_a_drift_common_to_all_states_at_once():
