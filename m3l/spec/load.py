@@ -8,7 +8,10 @@ Evaluation and cluster settings belong in their own sub-models of :class:`Spec` 
 
 Precedence, lowest first: schema defaults < built-in per-task defaults (door's 4800-step rollout,
 hand's n = 16 representation steps) < the spec's ``train``/``model``/``env`` keys it sets
-explicitly < the spec's ``task_overrides[task]`` < the run's ``variants[name]``.
+explicitly < the spec's ``task_overrides[task]`` < the run's ``variants[name]`` < the command
+line's ``KEY=VALUE`` overrides. A command-line ``model.feature_norm=reference`` therefore reaches the
+runs of a variant that sets ``model.feature_norm`` too: the command line is the last word, or the
+value typed would be dropped for those runs without a word.
 
 ``variants`` adds a swept axis to the grid (the frame-stack ablation: ``k1: {train:
 {frame_stack: 1}}``): every task x method x variant x seed is a run, in
@@ -34,7 +37,7 @@ from typing import Any, get_args
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from m3l.spec.schema import RunConfig, Spec, SpecError
+from m3l.spec.schema import RunConfig, Spec, SpecError, TaskOverride
 
 
 class _Loader(yaml.SafeLoader):
@@ -149,24 +152,50 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
     """The spec's mapping with command-line overrides set on top (last one wins), before the
-    schema validates it: an override is checked exactly as the same key in the file would be."""
+    schema validates it: an override is checked exactly as the same key in the file would be.
+    A run-config key (``train.``/``model.``/``env.``) is also set in every task override and
+    variant that sets it, which would otherwise outrank the command line."""
     data = dict(data)  # each mapping on an override's path is copied below; the caller's stays intact
     for text in overrides:
         path, value = parse_override(text)
-        node = data
-        for depth, key in enumerate(path[:-1]):
-            child = node.setdefault(key, {})
-            if not isinstance(child, dict):
-                where = ".".join(path[: depth + 1])
-                raise SpecError(f"override {text!r}: {where} is {child!r}, not a mapping of keys")
-            node[key] = child = dict(child)
-            node = child
-        node[path[-1]] = value
+        _set_path(data, path, value, text)
+        if path[0] in TaskOverride.model_fields:
+            for section in ("task_overrides", "variants"):
+                entries = data.get(section)
+                if isinstance(entries, dict):
+                    data[section] = {name: _replace_if_set(entry, path, value)
+                                     for name, entry in entries.items()}
     return data
 
 
+def _set_path(data: dict[str, Any], path: list[str], value: Any, text: str) -> None:
+    """``data[path[0]]...[path[-1]] = value``, copying each mapping on the way."""
+    node = data
+    for depth, key in enumerate(path[:-1]):
+        child = node.setdefault(key, {})
+        if not isinstance(child, dict):
+            where = ".".join(path[: depth + 1])
+            raise SpecError(f"override {text!r}: {where} is {child!r}, not a mapping of keys")
+        node[key] = child = dict(child)
+        node = child
+    node[path[-1]] = value
+
+
+def _replace_if_set(entry: Any, path: list[str], value: Any) -> Any:
+    """``entry`` with ``value`` at ``path`` if ``entry`` sets that key, else ``entry`` itself."""
+    node = entry
+    for key in path:
+        if not isinstance(node, dict) or key not in node:
+            return entry
+        node = node[key]
+    entry = dict(entry)
+    _set_path(entry, path, value, "")
+    return entry
+
+
 OVERRIDES_HELP = ("KEY=VALUE changes to the spec, dotted keys, YAML values, validated like the file "
-                  "(e.g. train.total_steps=1000 seeds=[0] train.device=cpu); recorded in each run's config.yaml")
+                  "(e.g. train.total_steps=1000 seeds=[0] train.device=cpu), over the spec's task_overrides "
+                  "and variants too; recorded in each run's config.yaml")
 
 
 def add_spec_arguments(parser: argparse.ArgumentParser) -> None:
