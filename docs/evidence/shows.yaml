@@ -22,3 +22,4 @@ cpu_door_look/door_vision_only_reference_seed0: "the reference norm (statistics 
 cpu_hand_look/hand_m3l_remedy_seed1: "the same at seed 1: closed-loop (0.10), critic blind (EV <= 0.07), returns falling (-145 -> -168), no success"
 cpu_hand_look/hand_vision_only_remedy_seed1: "the remedy without touch, seed 1: closed-loop (0.25), critic blind (EV <= 0.17), no success: seed 0's rising return is not repeated"
 cpu_hand_look/hand_vision_only_paper_seed0: "the paper's network, no remedy: its features grow on their own (past 1% of their size after 25 updates, as with the remedy), closed-loop by 0.023 of std (a tenth of the remedy's), clipping 23% (the remedy 47-51%), the same blind critic and return, no success"
+cpu_hand_look/hand_m3l_paper_seed0: "M3L with the paper's network: its features grow on their own too (378x; past 1% after 40 updates), closed-loop by 0.038 of std, clipping 23%, a blind critic, a return that never rose above its first rollout's, no success"
