@@ -25,3 +25,8 @@ env:
 variants:
   paper: {}
   remedy: {model: {conv_scale: 20.0, feature_norm: running}}
+  # The same with the statistics of 32 reference states from the first rollout, measured through
+  # the current weights at every minibatch (cpu_door_look.yaml's reference variant). The remedy's
+  # first insertion run drifted as the door's did: its norm's std was 115-163x the features'
+  # spread across the oracle's states, and it stayed open-loop (docs/evidence/cpu_insertion_look/).
+  reference: {model: {conv_scale: 20.0, feature_norm: reference}}
