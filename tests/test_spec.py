@@ -159,6 +159,10 @@ def test_command_line_overrides_win_over_task_overrides_and_variants(tmp_path):
     assert {r.model.feature_norm for r in after.values()} == {"reference"}
     assert {r.train.rollout for r in after.values()} == {256}
     assert after["door", "remedy"].model.conv_scale == 20.0 and after["door", "paper"].model.conv_scale is None
+    # a mapping reaches a variant key by key: the rest of its block stays
+    mapped = {(r.task, r.variant): r for r in load_spec(path, ["model={feature_norm: reference}"]).runs()}
+    assert mapped["insertion", "remedy"].model.feature_norm == "reference"
+    assert mapped["insertion", "remedy"].model.conv_scale == 20.0
     # addressing one variant still changes that variant only
     one = {r.variant: r for r in load_spec(path, ["variants.remedy.model.feature_norm=reference"]).runs()
            if r.task == "insertion"}

@@ -182,7 +182,13 @@ def _set_path(data: dict[str, Any], path: list[str], value: Any, text: str) -> N
 
 
 def _replace_if_set(entry: Any, path: list[str], value: Any) -> Any:
-    """``entry`` with ``value`` at ``path`` if ``entry`` sets that key, else ``entry`` itself."""
+    """``entry`` with ``value`` at ``path`` if ``entry`` sets that key, else ``entry`` itself. A
+    mapping value goes in key by key, so that ``model={feature_norm: reference}`` keeps the rest of
+    a variant's model block."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            entry = _replace_if_set(entry, [*path, key], item)
+        return entry
     node = entry
     for key in path:
         if not isinstance(node, dict) or key not in node:
