@@ -143,13 +143,13 @@ def test_command_line_overrides_set_dotted_keys_through_the_schema(tmp_path):
     assert load_spec(written).runs()[0].config_hash() == load_spec(_spec_file(tmp_path), ["train.total_steps=4096"]).runs()[0].config_hash()
 
 
-
 def test_command_line_overrides_win_over_task_overrides_and_variants(tmp_path):
     """A key typed on the command line reaches every run, also those whose variant or task override
     sets it; keys the command line does not name keep each variant's value."""
     path = tmp_path / "spec.yaml"
     path.write_text("experiment: o\ntasks: [insertion, door]\nmethods: [m3l]\nseeds: [0]\n"
                     "train: {total_steps: 2048, checkpoint_every: 1024, rollout: 1024, batch_size: 64}\n"
+                    "model: {depth: 2}\n"
                     "task_overrides: {door: {train: {rollout: 512}}}\n"
                     "variants: {paper: {}, remedy: {model: {conv_scale: 20.0, feature_norm: running}}}\n")
     before = {(r.task, r.variant): r for r in load_spec(path).runs()}
@@ -163,10 +163,12 @@ def test_command_line_overrides_win_over_task_overrides_and_variants(tmp_path):
     mapped = {(r.task, r.variant): r for r in load_spec(path, ["model={feature_norm: reference}"]).runs()}
     assert mapped["insertion", "remedy"].model.feature_norm == "reference"
     assert mapped["insertion", "remedy"].model.conv_scale == 20.0
+    assert {r.model.depth for r in mapped.values()} == {2}  # and into the spec's own block the same way
     # addressing one variant still changes that variant only
     one = {r.variant: r for r in load_spec(path, ["variants.remedy.model.feature_norm=reference"]).runs()
            if r.task == "insertion"}
     assert one["remedy"].model.feature_norm == "reference" and one["paper"].model.feature_norm is None
+
 
 @pytest.mark.parametrize("override, words", [
     ("train.total_step=5", "train.total_step: Extra inputs are not permitted; did you mean train.total_steps?"),

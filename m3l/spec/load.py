@@ -169,7 +169,8 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
 
 
 def _set_path(data: dict[str, Any], path: list[str], value: Any, text: str) -> None:
-    """``data[path[0]]...[path[-1]] = value``, copying each mapping on the way."""
+    """``data[path[0]]...[path[-1]] = value``, copying each mapping on the way; a mapping value
+    merges into the mapping there key by key, as an including file's would."""
     node = data
     for depth, key in enumerate(path[:-1]):
         child = node.setdefault(key, {})
@@ -178,13 +179,12 @@ def _set_path(data: dict[str, Any], path: list[str], value: Any, text: str) -> N
             raise SpecError(f"override {text!r}: {where} is {child!r}, not a mapping of keys")
         node[key] = child = dict(child)
         node = child
-    node[path[-1]] = value
+    node[path[-1]] = _merge(node[path[-1]], value) if path[-1] in node else value
 
 
 def _replace_if_set(entry: Any, path: list[str], value: Any) -> Any:
     """``entry`` with ``value`` at ``path`` if ``entry`` sets that key, else ``entry`` itself. A
-    mapping value goes in key by key, so that ``model={feature_norm: reference}`` keeps the rest of
-    a variant's model block."""
+    mapping value goes in key by key: only the keys the entry sets are its to lose."""
     if isinstance(value, dict):
         for key, item in value.items():
             entry = _replace_if_set(entry, [*path, key], item)
