@@ -5,8 +5,8 @@ layer + MLPs) forward and backward, clipping, Adam step: ``PPOMAE.train()`` on a
 rollout. Every path (fp32 eager, bf16 autocast, torch.compile, both) is a learner of its own with
 the same initial weights, built in this one process and timed in turns (A B C D A B C D ...), so
 the other load on a shared machine falls on all of them alike; the ratios to fp32 eager are the
-figures. The fp32 eager path is what the release's speed compares with on the same machine (issue
-11: 3.84 / 4.10 s release vs 3.60 / 4.35 s ours per 64 samples, one AVX-512 + AMX VM); the
+figures. The fp32 eager path is what the release's speed compares with on the same machine
+(3.84 / 4.10 s release vs 3.60 / 4.35 s ours per 64 samples, one AVX-512 + AMX VM); the
 release's own number is printed only as context, never as a denominator, since it was measured on
 another CPU. bf16 only pays on CPUs with AVX-512-BF16 or AMX (printed with the figures).
 

@@ -88,12 +88,16 @@ def test_no_citation_of_private_notes_or_tracker_issues():
     for path in scanned_files():
         rel = path.relative_to(REPO).as_posix()
         allowed = ALLOWED.get(rel, ())
-        for number, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+        lines = path.read_text(errors="replace").splitlines()
+        for number, (line, following) in enumerate(zip(lines, lines[1:] + [""]), 1):
             if any(fragment in line for fragment in allowed):
                 continue
+            # A citation wrapped across two lines ("... (issue\n# 11: ...") is caught on the
+            # first: the next line joins it without its comment marker or indentation.
+            joined = f"{line} {following.lstrip().lstrip('#').lstrip()}"
             for pattern, what in FORBIDDEN:
-                match = pattern.search(line)
-                if match:
+                match = pattern.search(joined)
+                if match and match.start() < len(line):
                     bad.append(f"{rel}:{number}: {match.group(0)!r} cites {what}: {line.strip()[:120]}")
     assert not bad, "\n".join(bad)
 
