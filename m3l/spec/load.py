@@ -179,7 +179,7 @@ def _set_path(data: dict[str, Any], path: list[str], value: Any, text: str) -> N
             raise SpecError(f"override {text!r}: {where} is {child!r}, not a mapping of keys")
         node[key] = child = dict(child)
         node = child
-    node[path[-1]] = _merge(node[path[-1]], value) if path[-1] in node else value
+    node[path[-1]] = _merge(node.get(path[-1]), value)
 
 
 def _replace_if_set(entry: Any, path: list[str], value: Any) -> Any:

@@ -26,9 +26,9 @@ THRESHOLD = 8
 
 def turned(env: HandRotateEnv, base_quat: np.ndarray, degrees: float) -> np.ndarray:
     adr = env._object_qpos
-    half = np.radians(degrees) / 2
-    quat = np.zeros(4)
-    mujoco.mju_mulQuat(quat, np.array([np.cos(half), 0.0, 0.0, np.sin(half)]), base_quat)
+    turn, quat = np.zeros(4), np.zeros(4)
+    mujoco.mju_axisAngle2Quat(turn, np.array([0.0, 0.0, 1.0]), np.radians(degrees))
+    mujoco.mju_mulQuat(quat, turn, base_quat)
     env.data.qpos[adr + 3:adr + 7] = quat
     mujoco.mj_forward(env.model, env.data)
     return env.image().astype(np.int16)
