@@ -19,7 +19,8 @@ class FakeVisuoTactileEnv(gym.Env):
     metadata: ClassVar[dict] = {"render_modes": []}
 
     def __init__(self, state_type: str = "vision_and_touch", condition: str = "train",
-                 num_tactile: int = 2, action_dim: int = 3, pad_resolution: int | None = None):
+                 num_tactile: int = 2, action_dim: int = 3, pad_resolution: int | None = None,
+                 success_return: float = 0.3):
         keys: dict[str, spaces.Space] = {}
         if state_type in ("vision", "vision_and_touch"):
             keys["image"] = spaces.Box(0, 255, (64, 64, 3), np.uint8)
@@ -28,6 +29,7 @@ class FakeVisuoTactileEnv(gym.Env):
         self.observation_space = spaces.Dict(keys)
         self.action_space = spaces.Box(-1.0, 1.0, (action_dim,), np.float32)
         self.state_type, self.condition = state_type, condition
+        self.success_return = success_return  # per step; lower it for a test that needs successes
 
     def _obs(self) -> dict[str, np.ndarray]:
         out = {}
@@ -49,7 +51,7 @@ class FakeVisuoTactileEnv(gym.Env):
         self._t += 1
         self._ret += reward
         terminated = self._t >= self._len
-        info = {"is_success": bool(terminated and self._ret > 0.3 * self._len)}
+        info = {"is_success": bool(terminated and self._ret > self.success_return * self._len)}
         return self._obs(), reward, terminated, False, info
 
 

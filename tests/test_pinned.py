@@ -547,10 +547,12 @@ def test_file_format_constants_are_pinned():
     """The column lists and file names behind train_log.csv, eval.csv and eval.json, and the
     checkpoint format tag, name pattern and required keys: old files are read back by these
     (aggregation, resumption, evaluation), so a change would break every existing result."""
-    # feature_spread (after std) was added by the look diagnostics: an old log resumed under
-    # this header gets it empty (train._truncate_log rewrites the header), readers go by name.
+    # feature_spread (after std) was added by the look diagnostics, episodes and successes (after
+    # success_rate) by the per-rollout episode counts: an old log resumed under this header gets
+    # them empty (trainlog.truncate rewrites the header), readers go by name.
     assert LOG_COLUMNS == [
-        "env_steps", "iteration", "episode_return", "episode_length", "success_rate", "rep_loss",
+        "env_steps", "iteration", "episode_return", "episode_length", "success_rate", "episodes",
+        "successes", "rep_loss",
         "rec_image", "rec_tactile", "pg_loss", "value_loss", "entropy_loss", "approx_kl",
         "clip_fraction", "explained_variance", "std", "feature_spread", "fps", "rollout_fps",
         "update_seconds", "wall_time",
@@ -609,8 +611,9 @@ def test_real_train_log_header(real_run):
     _, _, run_dir = real_run
     with open(run_dir / "train_log.csv", newline="") as f:
         rows = list(csv.reader(f))
-    assert rows[0] == [  # feature_spread: the look diagnostics' column (see above)
-        "env_steps", "iteration", "episode_return", "episode_length", "success_rate", "rep_loss",
+    assert rows[0] == [  # feature_spread, episodes, successes: added later (see above)
+        "env_steps", "iteration", "episode_return", "episode_length", "success_rate", "episodes",
+        "successes", "rep_loss",
         "rec_image", "rec_tactile", "pg_loss", "value_loss", "entropy_loss", "approx_kl",
         "clip_fraction", "explained_variance", "std", "feature_spread", "fps", "rollout_fps",
         "update_seconds", "wall_time",

@@ -300,7 +300,7 @@ def test_a_line_per_rollout_and_a_resume_line_without_a_progress_bar(tmp_path, c
     run_dir = cfg.run_dir(tmp_path)
     train_run(cfg, run_dir, progress=False)
     line = (r"^fake/m3l/seed0 step {step}/128 \({pct}%\): \d+\.\d env steps/s, return (n/a|-?[\d.e+-]+), "
-            r"success (n/a|[01]\.\d\d), ETA \d+:\d\d:\d\d$")
+            r"success (n/a|[01]\.\d\d) \(\d+ of \d+ episodes so far\), ETA \d+:\d\d:\d\d$")
     lines = capsys.readouterr().err.splitlines()
     first, second = (x for x in lines if x.startswith("fake/m3l/seed0 step "))
     assert re.match(line.format(step=64, pct=50), first), first

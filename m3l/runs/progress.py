@@ -35,9 +35,12 @@ class StepProgress(BaseCallback):
         return True
 
 
-def progress_line(cfg: RunConfig, steps: int, row: dict[str, Any], rate: float) -> str:
+def progress_line(cfg: RunConfig, steps: int, row: dict[str, Any], rate: float,
+                  totals: dict[str, float] | None = None) -> str:
     """One line per rollout on stderr, progress bar or not: under Snakemake (--no-progress) it is
-    all that train.log shows of a run that takes hours."""
+    all that train.log shows of a run that takes hours. ``totals`` (the run's episodes and
+    successes so far) adds how many episodes have succeeded: ``success`` is sb3's rate over the
+    last 100 episodes, which at small budgets hides whether anything succeeded at all."""
     total = cfg.train.total_steps
     eta = datetime.timedelta(seconds=round((total - steps) / rate)) if rate > 0 else "?"
 
@@ -45,12 +48,15 @@ def progress_line(cfg: RunConfig, steps: int, row: dict[str, Any], rate: float) 
         return "n/a" if math.isnan(value) else format(value, spec)
 
     return (f"{cfg.run_id} step {steps:,}/{total:,} ({100 * steps / total:.0f}%): {row['fps']:.1f} env steps/s, "
-            f"return {fmt(row['episode_return'], '.3g')}, success {fmt(row['success_rate'], '.2f')}, ETA {eta}")
+            f"return {fmt(row['episode_return'], '.3g')}, success {fmt(row['success_rate'], '.2f')}"
+            + (f" ({totals['successes']:,.0f} of {totals['episodes']:,.0f} episodes so far)" if totals else "")
+            + f", ETA {eta}")
 
 
-def report(cfg: RunConfig, bar: tqdm, row: dict[str, Any], first_step: int, start: float) -> None:
+def report(cfg: RunConfig, bar: tqdm, row: dict[str, Any], first_step: int, start: float,
+           totals: dict[str, float] | None = None) -> None:
     """After an iteration: the bar to its step, the progress line, the bar's return and speed."""
     steps = row["env_steps"]
     bar.update(steps - bar.n)
-    say(progress_line(cfg, steps, row, (steps - first_step) / max(time.time() - start, 1e-9)))
+    say(progress_line(cfg, steps, row, (steps - first_step) / max(time.time() - start, 1e-9), totals))
     bar.set_postfix(ret=f"{row['episode_return']:.3g}", fps=f"{row['fps']:.1f}")

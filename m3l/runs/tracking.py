@@ -43,6 +43,8 @@ ITERATION_KEYS = {
     "episode_return": "rollout/ep_rew_mean",
     "episode_length": "rollout/ep_len_mean",
     "success_rate": "rollout/success_rate",
+    "episodes": "rollout/episodes",
+    "successes": "rollout/successes",
     "iteration": "time/iterations",
     "fps": "time/fps",
     "rollout_fps": "time/rollout_fps",

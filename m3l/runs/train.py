@@ -47,6 +47,7 @@ from m3l.runs.checkpoint import (
     save_checkpoint,
 )
 from m3l.runs.device import describe_device, resolve_device, startup_line
+from m3l.runs.episodes import EpisodeTally
 from m3l.runs.progress import StepProgress, report, say
 from m3l.runs.resume import capture_envs, make_recording_vec_env, restore_envs
 from m3l.runs.rundir import RunDir
@@ -57,7 +58,9 @@ from m3l.spec.schema import LoggingConfig, RunConfig, resolve_stored
 
 # train_log.csv's columns, by group; their order is the file's (old logs are read by it)
 PROGRESS_COLUMNS = ["env_steps", "iteration"]
-EPISODE_COLUMNS = ["episode_return", "episode_length", "success_rate"]  # over sb3's recent episodes
+# return, length and success rate over sb3's last 100 episodes; episodes and successes: this
+# rollout's own counts (m3l.runs.episodes), which sum to the run's totals
+EPISODE_COLUMNS = ["episode_return", "episode_length", "success_rate", "episodes", "successes"]
 UPDATE_COLUMNS = ["rep_loss", "rec_image", "rec_tactile", "pg_loss", "value_loss", "entropy_loss",
                   "approx_kl", "clip_fraction", "explained_variance", "std",
                   "feature_spread"]  # PPOMAE.train_stats' keys
@@ -240,16 +243,17 @@ def _update(model: PPOMAE, total: int) -> float:
     return time.time() - start
 
 
-def _log_row(model: PPOMAE, iteration: int, steps: int, rollout_s: float, update_s: float,
-             wall_s: float) -> dict[str, Any]:
-    """One train_log.csv row: where the run is, its recent episodes, the update's statistics
-    (NaN for those the method does not compute) and its speed."""
+def _log_row(model: PPOMAE, tally: EpisodeTally, iteration: int, steps: int, rollout_s: float,
+             update_s: float, wall_s: float) -> dict[str, Any]:
+    """One train_log.csv row: where the run is, its recent episodes and the rollout's own, the
+    update's statistics (NaN for those the method does not compute) and its speed."""
     stats = model.train_stats
     return {
         "env_steps": model.num_timesteps, "iteration": iteration,
         "episode_return": _mean(ep["r"] for ep in model.ep_info_buffer),
         "episode_length": _mean(ep["l"] for ep in model.ep_info_buffer),
         "success_rate": _mean(model.ep_success_buffer),
+        "episodes": tally.episodes, "successes": tally.successes,
         **{column: stats.get(column, math.nan) for column in UPDATE_COLUMNS},
         "fps": steps / (rollout_s + update_s), "rollout_fps": steps / rollout_s, "update_seconds": update_s,
         "wall_time": wall_s,
@@ -284,13 +288,16 @@ def _learn(cfg: RunConfig, run_dir: RunDir, model: PPOMAE, env: VecNormalize, lo
            iteration: int, stop: Callable[[], bool] | None, episodes: dict[str, Any] | None) -> None:
     """Iterate until ``total_steps``: sb3's ``learn()`` unrolled (see the module docstring)."""
     total = cfg.train.total_steps
-    _, callback = model._setup_learn(total - model.num_timesteps, StepProgress(bar), reset_num_timesteps=False)
+    tally = EpisodeTally()
+    _, callback = model._setup_learn(total - model.num_timesteps, [StepProgress(bar), tally],
+                                     reset_num_timesteps=False)
     if episodes is not None:  # the envs where the checkpoint left them, instead of _setup_learn's reset
         restore_envs(model, env, episodes)
     callback.on_training_start(locals(), globals())
     checkpoints = _Checkpoints(cfg, run_dir, model, env, last=model.num_timesteps)
     first_step, start = model.num_timesteps, time.time()
     with trainlog.appender(run_dir.train_log, first_step, LOG_COLUMNS) as write_row:
+        totals = trainlog.column_totals(run_dir.train_log, ("episodes", "successes"))  # the rows kept
         while model.num_timesteps < total:
             before = model.num_timesteps
             rollout_s = _collect(model, callback)
@@ -298,13 +305,14 @@ def _learn(cfg: RunConfig, run_dir: RunDir, model: PPOMAE, env: VecNormalize, lo
                 break
             update_s = _update(model, total)
             iteration += 1
-            row = _log_row(model, iteration, model.num_timesteps - before, rollout_s, update_s,
+            row = _log_row(model, tally, iteration, model.num_timesteps - before, rollout_s, update_s,
                            time.time() - start)
+            totals = {k: v + (0 if math.isnan(row[k]) else row[k]) for k, v in totals.items()}
             write_row(row)
             log_iteration(logger, row, model.num_timesteps)
             if checkpoints.due():
                 checkpoints.save(iteration)
-            report(cfg, bar, row, first_step, start)
+            report(cfg, bar, row, first_step, start, totals)
             if stop is not None and model.num_timesteps < total and stop():
                 checkpoints.save(iteration)  # nothing to do where this step was just saved
                 bar.close()

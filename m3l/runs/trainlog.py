@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import math
 import os
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -35,6 +36,16 @@ def truncate(path: Path, max_step: int, columns: Sequence[str]) -> None:
     writer.writeheader()
     writer.writerows({c: r.get(c, "") for c in columns} for r in rows)
     atomic_write_text(path, out.getvalue())
+
+
+def column_totals(path: Path, columns: Sequence[str]) -> dict[str, float]:
+    """The sum of each of ``columns`` over ``path``'s rows (0 without the file); empty and NaN
+    cells count 0, so a log written before a column existed sums over the rows that have it."""
+    if not path.exists():
+        return dict.fromkeys(columns, 0.0)
+    rows = read_csv_rows(path, {"env_steps": "int"}, append_only=True, fix=LOG_FIX)
+    cells = [[float(r[c]) for r in rows if r.get(c) not in (None, "")] for c in columns]
+    return {c: math.fsum(v for v in values if not math.isnan(v)) for c, values in zip(columns, cells, strict=True)}
 
 
 @contextlib.contextmanager
