@@ -74,3 +74,16 @@ def test_totals_of_a_log_written_before_the_columns_existed(tmp_path):
     assert column_totals(path, ("episodes",)) == {"episodes": 0.0}
     path.write_text("env_steps,success_rate,episodes,successes\n64,0.5,,\n128,0.5,4,1\n192,nan,3,nan\n")
     assert column_totals(path, ("episodes", "successes")) == {"episodes": 7.0, "successes": 1.0}
+
+
+def test_a_resumed_run_counts_on_from_the_rows_it_keeps(tmp_path, capsys):
+    """After a resume the progress line's totals are the uninterrupted run's: the kept rows' sums
+    plus the redone rollouts' own counts (the redone rows replace the dropped ones)."""
+    cfg, run_dir, rows = _run(tmp_path)
+    first = re.findall(r"\((\d+ of \d+) episodes so far\)", capsys.readouterr().err)
+    for name in ("step_1024.pt", "step_768.pt"):
+        (run_dir / "checkpoints" / name).unlink()
+    (run_dir / "done.json").unlink()
+    train_run(cfg, run_dir, progress=False)
+    again = re.findall(r"\((\d+ of \d+) episodes so far\)", capsys.readouterr().err)
+    assert again == first[-len(again):] and len(again) == (1024 - 512) // 64
