@@ -6,7 +6,8 @@
 A run is any directory under docs/evidence/ holding config.yaml, train_log.csv and eval.csv (as
 scripts/collect_evidence.py copies them). Its row: where it lives, task, method (and variant),
 env steps trained, model width, the machine (machine.json of its experiment), the first and last
-training return (stochastic, rolling episode mean), the last training success, and the harness
+training return (stochastic, rolling episode mean), the last training success rate and the
+training episodes that succeeded, and the harness
 evaluation's success and return per condition, and which version of its task's env it ran on. The "what it shows" column is the only
 hand-written part: docs/evidence/shows.yaml maps a run's directory to one sentence. Numbers are
 never typed by hand, so the table cannot drift from the evidence.
@@ -82,6 +83,20 @@ def env_version(run: Path, task: str) -> str:
     return {0: "release-matched", 1: "earlier"}.get(answer.returncode, "?")
 
 
+def training_successes(log: pd.DataFrame) -> str:
+    """Successful training episodes: "k of n", exact, from the per-rollout counts of a log that has
+    them; "~k" for an older log, estimated from sb3's 100-episode window, where a success counts
+    1/100 in each row whose window holds it, so that each row's success rate times the episodes
+    it finished (its env steps over the mean episode length) adds up to one per success (more
+    while the first 100 episodes fill the window)."""
+    if "successes" in log and log["episodes"].notna().all():
+        return f"{log.successes.sum():,.0f} of {log.episodes.sum():,.0f}"
+    if "episode_length" not in log:
+        return "n/a"
+    episodes = log.env_steps.diff().fillna(log.env_steps) / log.episode_length
+    return f"~{(log.success_rate * episodes).sum():.0f}"
+
+
 def row(run: Path, root: Path, shows: dict[str, str]) -> dict[str, str]:
     cfg = yaml.safe_load(RunDir(run).config.read_text())
     log = pd.read_csv(RunDir(run).train_log)
@@ -106,6 +121,7 @@ def row(run: Path, root: Path, shows: dict[str, str]) -> dict[str, str]:
         "env": env_version(run, cfg["task"]),
         "training return, first -> last": f"{log.episode_return.iloc[0]:.3g} -> {log.episode_return.iloc[-1]:.3g}",
         "training success, last": f"{log.success_rate.iloc[-1]:.0%}",
+        "training successes, episodes": training_successes(log),
         "eval train: success, return": cond("train"),
         "eval test: success, return": cond("test"),
         "what it shows": shows.get(key, ""),

@@ -20,15 +20,31 @@ def test_table_rows_come_from_the_files(tmp_path):
         {"cpu_model": "Test CPU", "cores": 2, "flags": {"amx_tile": True}}))
     (run / "config.yaml").write_text(yaml.safe_dump(
         {"task": "door", "method": "m3l", "variant": None, "model": {"dim": 64, "depth": 2}}))
-    (run / "train_log.csv").write_text("env_steps,episode_return,success_rate\n1200,5.0,0.0\n2400,7.5,0.25\n")
+    (run / "train_log.csv").write_text(  # a log from before the per-rollout counts: 4 episodes a row
+        "env_steps,episode_return,episode_length,success_rate\n1200,5.0,300,0.0\n2400,7.5,300,0.25\n")
     (run / "eval.csv").write_text("condition,success,return\n" + "train,True,300\ntrain,False,10\n"
                                   "test,False,5\ntest,False,7\n")
     (tmp_path / "shows.yaml").write_text("exp/door_m3l_seed0: it opens the door\n")
     table = load_script("evidence_table").table(tmp_path, tmp_path / "shows.yaml")
     line = table.splitlines()[2]
     cells = [c.strip() for c in line.strip("|").split("|")]
-    assert cells[1:] == ["door", "m3l", "2,400", "dim 64, depth 2", "2-core Test CPU (AMX)", "?", "5 -> 7.5", "25%",
+    assert cells[1:] == ["door", "m3l", "2,400", "dim 64, depth 2", "2-core Test CPU (AMX)", "?", "5 -> 7.5", "25%", "~1",
                          "50% of 2, 155", "0% of 2, 6", "it opens the door"]
+
+
+def test_training_successes_are_counted_where_the_log_counts_them():
+    """Exact from the per-rollout counts; estimated (marked ~) from sb3's window otherwise: one
+    success in a full 100-episode window over 10 rows of 10 episodes adds up to one."""
+    import pandas as pd
+
+    successes = load_script("evidence_table").training_successes
+    counted = pd.DataFrame({"env_steps": [100, 200], "episode_length": [10, 10], "success_rate": [0.0, 0.01],
+                            "episodes": [10, 10], "successes": [0, 1]})
+    assert successes(counted) == "1 of 20"
+    window = pd.DataFrame({"env_steps": range(1000, 2100, 100), "episode_length": 10.0,
+                           "success_rate": [0.0] + [0.01] * 10})
+    assert successes(window) == "~1"
+    assert successes(counted.drop(columns=["episodes", "successes", "episode_length"])) == "n/a"
 
 
 def test_seeds_table_shows_mean_and_se_over_seeds_and_the_look(tmp_path):
