@@ -115,23 +115,41 @@ def trainer_pid(tree: ft.Tree) -> int:
     return int(re.match(r"pid (\d+) ", tree.run.lock.read_text()).group(1))
 
 
-def slurm_sigkill(tree: ft.Tree, cluster: Cluster) -> ft.Outcome:
+def slurm_sigkill(tree: ft.Tree, cluster: Cluster, tries: int = 5) -> ft.Outcome:
     """The trainer SIGKILLed, as a failing node takes it, at a random moment of the iteration after
     one of its first two checkpoints (its rollout, update or writes), then ``scontrol requeue``:
     the same job resumes from the newest checkpoint the kill left, exactly: its log is the
     uninterrupted run's (same machine, builds and ``torch_threads``).
 
+    A fake-task iteration lasts a fraction of a second, so on a fast machine the chosen moment
+    can fall after the run's last checkpoint: that kill tests nothing. The trainer is therefore
+    frozen (SIGSTOP) at the moment, and killed only if its run is not through; otherwise it is
+    let go, its job ends, and the injection is made again on a new job, up to ``tries`` times.
+
     Not ``scancel --signal=KILL``: SLURM treats that as a cancel (SIGCONT, SIGTERM, and SIGKILL
     only KillWait seconds later); submitit ignores the SIGTERM and the trainer trains on."""
     uninterrupted = pd.read_csv(tree.run.train_log)  # the base run, trained in one go
-    tree.unfinish(keep=0)
-    job_id = submit(tree, cluster)
-    after, deadline = random.choice((1, 2)), time.time() + 300
-    while len(tree.run.checkpoint_files()) < after and not tree.run.is_done and time.time() < deadline:
-        time.sleep(0.01)  # files, not scontrol: a fake-task iteration is shorter than a status query
-    time.sleep(random.uniform(0, 0.5))
-    os.kill(trainer_pid(tree), signal.SIGKILL)
-    killed = ended(cluster, job_id)
+    for _ in range(tries):
+        if tree.run.is_done:  # the base run, or a try whose moment came too late
+            tree.unfinish(keep=0)
+        job_id = submit(tree, cluster)
+        after, deadline = random.choice((1, 2)), time.time() + 300
+        while len(tree.run.checkpoint_files()) < after and not tree.run.is_done and time.time() < deadline:
+            time.sleep(0.01)  # files, not scontrol: a fake-task iteration is shorter than a status query
+        time.sleep(random.uniform(0, 0.3))
+        pid = trainer_pid(tree)
+        try:
+            os.kill(pid, signal.SIGSTOP)
+        except ProcessLookupError:  # the trainer has exited: the job is ending or ended
+            through = True
+        else:
+            through = tree.run.is_done or ft.STEPS[-1] in [RunDir.step_of(p) for p in tree.run.checkpoint_files()]
+            os.kill(pid, signal.SIGCONT if through else signal.SIGKILL)
+        killed = ended(cluster, job_id)
+        if not through:
+            break
+    else:
+        raise AssertionError(f"the kill came after the run's last checkpoint in each of {tries} tries")
     left = [RunDir.step_of(p) for p in tree.run.checkpoint_files()]
     cluster.run(["scontrol", "requeue", job_id])
     again = ended(cluster, job_id, restarts=1)

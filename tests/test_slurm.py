@@ -260,3 +260,21 @@ def test_a_fault_in_a_slurm_job_is_survived_or_diagnosed_and_nothing_is_lost(inj
     jobs = "\n".join(f"--- {p}\n{p.read_text()[-2000:]}" for p in sorted(copy.glob("results/*/slurm/*/*_log.*")))
     assert outcome.survived or outcome.diagnosed, f"{outcome}\n{jobs}"
     assert outcome.lost == 0, f"{outcome}\n{jobs}"
+
+
+def test_a_sigkill_whose_moment_comes_after_the_run_is_made_again(cluster, trained, tmp_path, monkeypatch):
+    """On a fast machine the random moment can fall after the fake run's last checkpoint, where a
+    kill tests nothing (a CI run once failed so): the injection lets that job finish and kills a new
+    one. Here the first moment is 5 s late, long after the run is through."""
+    copy = tmp_path / "tree"
+    shutil.copytree(trained.root, copy)
+    moments = []
+
+    def late_first(a: float, b: float) -> float:
+        moments.append(5.0 if not moments else (a + b) / 2)
+        return moments[-1]
+
+    monkeypatch.setattr(slurm_faults.random, "uniform", late_first)
+    outcome = slurm_faults.slurm_sigkill(slurm_faults.ft.Tree(copy), cluster)
+    assert len(moments) == 2, moments  # the late try, then one that landed mid-run
+    assert outcome.survived and outcome.lost == 0, outcome
