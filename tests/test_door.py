@@ -368,28 +368,40 @@ def test_sensors_in_the_last_substep_only_change_nothing(touch_env, monkeypatch)
         np.testing.assert_array_equal(a, b)
 
 
-def test_arm_control_shortcut_gives_robosuites_torques(touch_env):
-    """ArmOSC in the loop gives robosuite's ``Robot.control`` commands to 1e-9."""
+def test_arm_control_shortcut_gives_robosuites_torques(touch_env, monkeypatch):
+    """ArmOSC in the loop gives robosuite's ``Robot.control`` commands to 1e-9 in every substep
+    where the two paths are in the same state.
+
+    The paths' states drift apart by rounding (1e-15 after a few substeps), and the Robotiq
+    linkage's contacts can turn that into a jump: on an AVX2-only EPYC the finger joints differ
+    by 4e-4 rad after the 10th substep of the first step, and every command after it. So the
+    commands are compared where the states agree to 1e-12, which must include the first 5
+    substeps (the policy step's goal and the gripper ramp among them)."""
     sim = touch_env.sim_env
+    pre_action, substeps = type(sim)._pre_action, []
+
+    def recording(self, action, policy_step=False):
+        pre_action(self, action, policy_step)
+        substeps.append((self.sim.data.qpos.copy(), self.sim.data.ctrl.copy()))
+
+    monkeypatch.setattr(type(sim), "_pre_action", recording)
     actions = np.random.default_rng(4).uniform(-0.5, 0.5, (6, 6)).astype(np.float32)
     traces = []
     try:
         for robosuite_control in (True, False):
             sim.robosuite_control = robosuite_control
             touch_env.reset(seed=5)
-            trace = []
+            substeps.clear()
             for a in actions:
-                obs, *_ = touch_env.step(a)
-                trace += [touch_env.data.ctrl.copy(), touch_env.data.qpos.copy(), obs["tactile"]]
-            traces.append(trace)
+                touch_env.step(a)
+            traces.append(list(substeps))
     finally:
         sim.robosuite_control = False
-    assert np.abs(traces[0][0][:7]).max() > 0  # the arm's torques are live
-    np.testing.assert_allclose(
-        traces[0][0], traces[1][0], rtol=0, atol=1e-9
-    )  # first step's commands
-    # Later steps start from states ~1e-13 apart, which the handle's contacts amplify (joint
-    # angles 6e-4 apart after 6 steps of U(+-0.5) actions): the same physics, not the same bits.
+    assert np.abs(traces[0][0][1][:7]).max() > 0  # the arm's torques are live
+    same_state = [i for i, (a, b) in enumerate(zip(*traces)) if np.abs(a[0] - b[0]).max() < 1e-12]
+    assert same_state[:5] == list(range(5)), same_state
+    for i in same_state:
+        np.testing.assert_allclose(traces[0][i][1], traces[1][i][1], rtol=0, atol=1e-9, err_msg=f"substep {i}")
     # Each path alone is deterministic (test_deterministic_under_a_seed).
 
 
