@@ -176,7 +176,10 @@ def test_reference_norm_cancels_a_drift_common_to_all_states_at_once():
         extractor.policy_transformers[0].norm.bias.add_(1.0)  # every state's features move by 1
     after = features(model.policy, obs)
     assert norm.measured_at != key
-    assert torch.allclose(after, before, atol=1e-3), (after - before).abs().max()
+    # float32 keeps the shifted features (about 1 in size) to ~1.2e-7, and standardising divides
+    # that rounding by their std (2e-4 here): the cancellation is exact to a few eps / std
+    rounding = 4 * torch.finfo(torch.float32).eps / torch.sqrt(norm.var + norm.eps).min()
+    assert torch.allclose(after, before, atol=float(rounding)), ((after - before).abs().max(), rounding)
     # statistics fixed before the shift (a running norm within an update) see it whole
     mean, var = stats_before
     stale = (extractor.pooled(after) - mean) / torch.sqrt(var + norm.eps)
