@@ -3,8 +3,8 @@ norm, ``train()`` timed in turns in one process (the machine's load falls on all
 spec's real rollout, batch and epochs on synthetic frames.
 
 The running norm's merge is a few vector operations; the reference norm adds one forward pass of
-its 32 reference states per minibatch (no backward). The figures are the ratios of the medians to no
-norm, printed with the CPU.
+its 32 reference states per minibatch (no backward), ``reference_grad`` a backward pass of them
+too. The figures are the ratios of the medians to no norm, printed with the CPU.
 
     python benchmarks/feature_norm_cost.py [SPEC] [--repeats 3] [KEY=VALUE ...]
 
@@ -20,6 +20,7 @@ from pathlib import Path
 
 from _common import fill_buffer, machine_line
 
+from m3l.models.remedies import FEATURE_NORMS
 from m3l.runs.measure import learner_for, time_updates
 from m3l.spec.load import load_spec
 
@@ -33,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_spec(args.spec, args.overrides).runs()[0]
     t = cfg.train
     learners = {}
-    for norm in (None, "running", "reference"):
+    for norm in (None, *FEATURE_NORMS):
         model = cfg.model.model_copy(update={"feature_norm": norm})
         learner = learner_for(cfg.model_copy(update={"model": model}), "cpu", rollout=t.rollout,
                               n_envs=t.n_envs, n_epochs=t.n_epochs)

@@ -113,7 +113,7 @@ def _tiny_learner(feature_norm: str, n_epochs: int = 2):
     return env, model, callback
 
 
-@pytest.mark.parametrize("feature_norm", ["running", "reference"])
+@pytest.mark.parametrize("feature_norm", ["running", "reference", "reference_grad"])
 def test_each_update_sees_the_statistics_its_rollout_acted_with(feature_norm):
     """PPO's ratio must start at 1: the buffer's log-probabilities, recomputed before the update,
     are the rollout's own. The rollout's states join the statistics only after the update."""
@@ -185,3 +185,32 @@ def test_reference_norm_cancels_a_drift_common_to_all_states_at_once():
     stale = (extractor.pooled(after) - mean) / torch.sqrt(var + norm.eps)
     assert (stale - before).abs().min() > 10
     env.close()
+
+
+def test_only_reference_grad_leaves_the_features_scale_and_offset_without_gradient():
+    """The policy layer's closing LayerNorm sets each pooled feature's scale (weight) and offset
+    (bias). Standardised by statistics that are differentiated, the heads' input does not depend
+    on either, so the policy gradient cannot shrink the spread for free; standardised by
+    statistics held fixed, it does, and it can (the collapse ReferenceGradNorm answers). Both
+    give the same numbers: only the gradient differs."""
+    obs, reference, actions = batch(ENV, n=16), batch(ENV, n=32, seed=1), torch.randn(16, 3)
+    grads, out = {}, {}
+    for feature_norm in ("reference", "reference_grad"):
+        p = policy(feature_norm=feature_norm, conv_scale=20.0)  # the same seed: the same weights
+        extractor = p.features_extractor
+        extractor.norm.capture(reference)
+        p.evaluate_actions(obs, actions)[0].sum().backward()
+        closing = extractor.policy_transformers[0].norm
+        grads[feature_norm] = max(float(closing.weight.grad.abs().max()), float(closing.bias.grad.abs().max()))
+        with torch.no_grad():
+            out[feature_norm] = p.extract_features(obs, extractor)
+        if feature_norm == "reference_grad":  # re-measured through changed weights, with or without grad
+            measured = extractor.norm.mean.clone()
+            with torch.no_grad():
+                closing.bias.add_(1.0)
+            p.evaluate_actions(obs, actions)
+            assert torch.allclose(extractor.norm.mean, measured + 1.0, atol=1e-5)
+    # float32 keeps features of ~0.6 to ~6e-8, which standardising by a std of ~1e-3 turns into
+    # ~1e-4 of a gradient that is ~1e3 without the statistics' gradient: the ratio is ~1e-5
+    assert grads["reference"] > 10 and grads["reference_grad"] < 1e-4 * grads["reference"], grads
+    assert torch.allclose(out["reference"], out["reference_grad"], atol=1e-5)

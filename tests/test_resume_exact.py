@@ -78,6 +78,8 @@ CASES = {  # task, vec env, total steps, episode length, env options
     "door": ("door", "dummy", 384, 40, {"pad_resolution": 8}),
     # the reference norm's reference states are taken after the first update: they must resume too
     "fake-reference-norm": ("fake", "dummy", 448, 25, {"model": {"conv_scale": 20.0, "feature_norm": "reference"}}),
+    "fake-reference-grad-norm": ("fake", "dummy", 448, 25,
+                                 {"model": {"conv_scale": 20.0, "feature_norm": "reference_grad"}}),
 }
 
 

@@ -45,9 +45,10 @@ class NetworkConfig:
     # actor_critic_layers they live in the model block; absent, each is the paper's network.
 
     @property
-    def feature_norm(self) -> Literal["none", "running", "reference"]:
+    def feature_norm(self) -> Literal["none", "running", "reference", "reference_grad"]:
         """Pooled features standardised by running statistics (``running``: RunningNorm) or by
-        reference states' under the current weights (``reference``: ReferenceNorm)."""
+        reference states' under the current weights (``reference``: ReferenceNorm; with the
+        gradient through them, ``reference_grad``: ReferenceGradNorm)."""
         return self.model.get("feature_norm") or "none"
 
     @property

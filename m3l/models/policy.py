@@ -91,8 +91,23 @@ class M3LExtractor(BaseFeaturesExtractor):
         if self.norm is None:
             return features
         if isinstance(self.norm, ReferenceNorm):
+            if self.norm.differentiates and torch.is_grad_enabled() and bool(self.norm.captured):
+                # the reference states through these weights, with the graph: the statistics'
+                # gradient is the point (ReferenceGradNorm); measured, they serve no-grad calls too
+                reference = self.pooled_from_tokens(self.reference_tokens())
+                standardised = self.norm.standardise(features.float(), reference)
+                self.norm.measured_at = self.parameter_versions()
+                return standardised
             self.measure_reference()
         return self.norm(features.float())
+
+    def reference_tokens(self) -> dict[str, torch.Tensor]:
+        """A reference norm's states, tokenised for the policy's streams."""
+        return self.encoder.tokenize(self.encoder.split_obs(self.norm.reference()), self.streams)
+
+    def parameter_versions(self) -> tuple[int, ...]:
+        """Changes whenever a weight does (an optimizer step or a load bumps its version)."""
+        return tuple(p._version for p in self.parameters())
 
     def measure_reference(self) -> None:
         """A reference norm's statistics through the weights as they are now, unless they were
@@ -101,12 +116,11 @@ class M3LExtractor(BaseFeaturesExtractor):
         norm = self.norm
         if not bool(norm.captured):
             return
-        key = tuple(p._version for p in self.parameters())
+        key = self.parameter_versions()
         if key == norm.measured_at:
             return
         with torch.no_grad():
-            tokens = self.encoder.tokenize(self.encoder.split_obs(norm.reference()), self.streams)
-            norm.fit(self.pooled_from_tokens(tokens))
+            norm.fit(self.pooled_from_tokens(self.reference_tokens()))
         norm.measured_at = key
 
     def pooled(self, features: torch.Tensor) -> torch.Tensor:

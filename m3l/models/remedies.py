@@ -14,6 +14,9 @@ hashes are unchanged (docs/evidence/look_probes/ has the probes that chose among
 * ``feature_norm: reference``: :class:`ReferenceNorm`, statistics of a fixed set of reference
   states measured through the current weights at every minibatch, so that the drift cancels
   within an update too.
+* ``feature_norm: reference_grad``: :class:`ReferenceGradNorm`, the same statistics with the
+  gradient through them (batch normalisation's rule), so that the encoder cannot shrink the
+  features' spread for free.
 * ``conv_scale``: a learned scalar on the early-conv outputs, initialised at the given value, so
   that the state-dependent part of a token starts comparable to the embeddings.
 
@@ -134,6 +137,8 @@ class ReferenceNorm(RunningNorm):
     """
 
     gathers = False
+    differentiates = False
+    """Whether the gradient passes through the statistics (:class:`ReferenceGradNorm`)."""
 
     @classmethod
     def for_extractor(cls, dim: int, observation_space: Any) -> ReferenceNorm:
@@ -169,12 +174,41 @@ class ReferenceNorm(RunningNorm):
         self.count.fill_(x.shape[0])
 
 
+class ReferenceGradNorm(ReferenceNorm):
+    """:class:`ReferenceNorm` with the gradient through the reference statistics while the
+    learner differentiates, as batch normalisation's statistics are; rollouts, evaluation and the look diagnostics see the same numbers as ``reference``.
+
+    Why: without it the standardised output is not invariant to the features' scale from the
+    gradient's point of view. A policy that cannot yet use the state gains by making its input
+    vary less (an action that does not wander with noise), so the gradient shrinks the features'
+    spread across states; the next measurement rescales it to 1 and the gradient shrinks it again.
+    Measured on insertion with ``reference`` (vision-only and M3L, seed 0): the spread fell from
+    6e-3 of the features' size to 1e-4 in 17 updates and to 2-7e-6 afterwards, and the probe of
+    the peg-to-hole offset lost it (R^2 < 0). Through the statistics, a change of any feature's
+    scale or offset leaves the heads' input exactly as it was, so its gradient is zero and only
+    changes of the features' pattern across states are learned. Cost: the reference states'
+    forward pass gets a backward pass too, once per minibatch (32 states beside the minibatch's).
+    """
+
+    differentiates = True
+
+    def standardise(self, x: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        """``x`` standardised by the reference features' moments, differentiably; the buffers
+        keep a detached copy for :meth:`undo` and the look diagnostics."""
+        reference = reference.float()
+        mean, var = reference.mean(0), reference.var(0, unbiased=False)
+        self.fit(reference)
+        return (x - mean) / torch.sqrt(var + self.eps)
+
+
 def _torch_dtype(dtype: Any) -> torch.dtype:
     return torch.from_numpy(np.zeros(0, dtype=dtype)).dtype
 
 
-FEATURE_NORMS: dict[str, type[RunningNorm]] = {"running": RunningNorm, "reference": ReferenceNorm}
+FEATURE_NORMS: dict[str, type[RunningNorm]] = {
+    "running": RunningNorm, "reference": ReferenceNorm, "reference_grad": ReferenceGradNorm,
+}
 """``model.feature_norm``'s values and the module each builds."""
 
 
-__all__ = ["FEATURE_NORMS", "FEATURE_NORM_WINDOW", "REFERENCE_STATES", "ReferenceNorm", "RunningNorm"]
+__all__ = ["FEATURE_NORMS", "FEATURE_NORM_WINDOW", "REFERENCE_STATES", "ReferenceGradNorm", "ReferenceNorm", "RunningNorm"]

@@ -130,9 +130,10 @@ class ModelConfig(Strict):
     log_std_init: float = 0.0
     # Remedies for blind policy features at small budgets (m3l/models/remedies.py); each None is
     # the paper's network and stays out of the run's config and hash (REMEDY_KEYS).
-    feature_norm: Literal["running", "reference"] | None = Field(
+    feature_norm: Literal["running", "reference", "reference_grad"] | None = Field(
         None, description="standardise the pooled policy features by running statistics (running) "
-                          "or by a fixed set of reference states' under the current weights (reference)")
+                          "or by a fixed set of reference states' under the current weights, without (reference) or "
+                          "with (reference_grad) the gradient through them")
     conv_scale: float | None = Field(
         None, gt=0, description="a learned scale on the early-conv outputs, initialised at this value")
 
