@@ -30,3 +30,7 @@ variants:
   # first insertion run drifted as the door's did: its norm's std was 115-163x the features'
   # spread across the oracle's states, and it stayed open-loop (docs/evidence/cpu_insertion_look/).
   reference: {model: {conv_scale: 20.0, feature_norm: reference}}
+  # The same with the gradient through the reference statistics (batch normalisation's rule):
+  # with "reference" the features' spread across states fell from 6e-3 of their size to 2-7e-6
+  # and the probe of the hole lost it; through the statistics, shrinking it gains nothing.
+  reference_grad: {model: {conv_scale: 20.0, feature_norm: reference_grad}}
