@@ -176,7 +176,8 @@ class ReferenceNorm(RunningNorm):
 
 class ReferenceGradNorm(ReferenceNorm):
     """:class:`ReferenceNorm` with the gradient through the reference statistics while the
-    learner differentiates, as batch normalisation's statistics are; rollouts, evaluation and the look diagnostics see the same numbers as ``reference``.
+    learner differentiates, as batch normalisation's statistics are; rollouts, evaluation and
+    the look diagnostics see the same numbers as ``reference``.
 
     Why: without it the standardised output is not invariant to the features' scale from the
     gradient's point of view. A policy that cannot yet use the state gains by making its input
@@ -211,4 +212,5 @@ FEATURE_NORMS: dict[str, type[RunningNorm]] = {
 """``model.feature_norm``'s values and the module each builds."""
 
 
-__all__ = ["FEATURE_NORMS", "FEATURE_NORM_WINDOW", "REFERENCE_STATES", "ReferenceGradNorm", "ReferenceNorm", "RunningNorm"]
+__all__ = ["FEATURE_NORMS", "FEATURE_NORM_WINDOW", "REFERENCE_STATES", "ReferenceGradNorm", "ReferenceNorm",
+           "RunningNorm"]
