@@ -166,6 +166,35 @@ def test_evaluated_only_aggregates_what_is_evaluated_and_names_the_rest(tree, tm
     assert "no run is evaluated yet" in capsys.readouterr().err
 
 
+def test_mae_figure_draws_a_sweeps_first_variant_unless_told(tree, tmp_path):
+    """While a sweep's newest variant still trains (no checkpoint yet), the MAE figure of what is
+    evaluated so far draws from the first variant; ``report.mae.variant`` picks another, and a
+    variant the spec lacks is refused at load, by its field."""
+    import shutil  # noqa: PLC0415
+
+    from m3l.runs.rundir import RunDir  # noqa: PLC0415
+    from m3l.spec.schema import SpecError  # noqa: PLC0415
+
+    tmp, root = tree
+    partial = tmp_path / "results"
+    shutil.copytree(root / "rep_kw", partial / "rep_kw")
+    spec = load_spec(tmp / "kw.yaml")
+    first, last = spec.variant_list  # in the file's order (the fixture's yaml.safe_dump sorts them)
+    shutil.rmtree(RunDir(partial / "rep_kw" / "fake" / "m3l" / last / "seed0").checkpoints)
+    assert rp.mae_run(spec).variant == first
+    assert rp.main([str(tmp / "kw.yaml"), "--results-root", str(partial), "--figures-dir", str(tmp_path / "figs"),
+                    "--stage", "figures", "--figure", "mae_reconstruction"]) == 0
+    assert is_pdf(tmp_path / "figs" / "rep_kw" / "mae_reconstruction.pdf")
+    told = load_spec(tmp / "kw.yaml", [f"report.mae.variant={last}"])
+    assert rp.mae_run(told).run_id == f"fake/m3l/{last}/seed0"
+    with pytest.raises(rp.ReportError, match="no checkpoints"):
+        rp.make_figure("mae_reconstruction", told, tmp / "kw.yaml", partial, tmp_path / "figs")
+    with pytest.raises(SpecError, match=r"report\.mae\.variant: unknown variant 'mid'"):
+        load_spec(tmp / "kw.yaml", ["report.mae.variant=mid"])
+    with pytest.raises(SpecError, match="no variants"):
+        load_spec(tmp / "main.yaml", ["report.mae.variant=low"])
+
+
 def test_figures_are_functions_of_the_tables(tree, tmp_path):
     """Restyling needs only the CSVs: a figure rebuilt from them alone is a valid PDF."""
     tmp, root = tree

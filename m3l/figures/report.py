@@ -71,12 +71,17 @@ def frame_stack_spec_path(spec: Spec, spec_path: str | Path) -> Path | None:
 
 
 def mae_run(spec: Spec) -> RunConfig | None:
-    """The run whose newest checkpoint draws Fig. 10, or None when the spec has no MAE run."""
+    """The run whose newest checkpoint draws Fig. 10, or None when the spec has no MAE run.
+
+    A sweep's variant defaults to its first, not its last: the first is the one a spec lists as
+    its baseline, and the last is the newest, so the one most likely to be still training when
+    someone draws the figures of what is evaluated so far."""
     mc = spec.report.mae
     task = mc.task or spec.tasks[0]
     seed = mc.seed if mc.seed is not None else spec.seed_list[0]
-    candidates = [r for r in spec.runs() if r.task == task and r.method == mc.method and r.seed == seed]
-    return candidates[-1] if candidates else None
+    variant = mc.variant if mc.variant is not None else spec.variant_list[0]
+    return next((r for r in spec.runs() if (r.task, r.method, r.seed, r.variant) == (task, mc.method, seed, variant)),
+                None)
 
 
 # --- aggregate --------------------------------------------------------------------------------------
@@ -279,7 +284,9 @@ def _mae_figure(spec: Spec, results_root: str | Path, out: Path) -> Path:
     cfg = mae_run(spec)
     if cfg is None:
         mc = spec.report.mae
-        raise ReportError(f"report.mae: no run {mc.task or spec.tasks[0]}/{mc.method}/seed"
+        variant = mc.variant if mc.variant is not None else spec.variant_list[0]
+        raise ReportError(f"report.mae: no run {mc.task or spec.tasks[0]}/{mc.method}/"
+                          f"{variant + '/' if variant else ''}seed"
                           f"{mc.seed if mc.seed is not None else spec.seed_list[0]} in this spec")
     if get_method(cfg.method).objective != RECONSTRUCTION:  # a plugin's objective reconstructs nothing
         raise ReportError(f"report.mae.method: {cfg.method!r} trains another objective than the MAE's, so there "

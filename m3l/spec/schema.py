@@ -297,6 +297,8 @@ class MAEFigureConfig(Strict):
     task: str | None = Field(None, description="default: the spec's first task")
     method: str = "m3l"
     seed: int | None = Field(None, description="default: the spec's first seed")
+    variant: str | None = Field(None, description="default: the spec's first variant, by convention the "
+                                "paper's behaviour, whose runs come first in a sweep")
     samples: PosInt = 4
 
 
@@ -403,6 +405,10 @@ class Spec(Strict):
         for name in self.variants:
             if name.startswith("seed"):
                 raise ValueError(f"variants: name {name!r} may not start with 'seed' (run directories end in seed<k>)")
+        mae_variant = self.report.mae.variant
+        if mae_variant is not None and mae_variant not in self.variants:
+            raise ValueError(f"report.mae.variant: unknown variant {mae_variant!r}; this spec has "
+                             f"{sorted(self.variants) or 'no variants (leave report.mae.variant out)'}")
         for task in self.tasks:  # resolve now so that a bad override fails at load, not mid-sweep
             for variant in self.variant_list:
                 self.resolve(task, self.methods[0], self.seed_list[0], variant)
