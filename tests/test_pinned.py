@@ -257,14 +257,18 @@ CONFIG_HASHES = {  # spec file -> {run id: config hash}, in the order Spec.runs(
     "cpu_door_look": {
         "door/m3l/remedy/seed0": "f9342168d8b57f7b",
         "door/m3l/reference/seed0": "4ded277f3dae9329",
+        "door/m3l/reference_grad/seed0": "7ba1d991beaa0275",
         "door/vision_only/remedy/seed0": "7f8cf72a1d578bbb",
         "door/vision_only/reference/seed0": "2924468f2df2ccf9",
+        "door/vision_only/reference_grad/seed0": "dc0723bad0275b11",
     },
     "cpu_door_look_long": {
         "door/m3l/remedy/seed0": "eed6f47cb3adfd6d",
         "door/m3l/reference/seed0": "05189381dca05b3e",
+        "door/m3l/reference_grad/seed0": "dce2c84d99b7113e",
         "door/vision_only/remedy/seed0": "076179dc0696b40c",
         "door/vision_only/reference/seed0": "4253553166ae5784",
+        "door/vision_only/reference_grad/seed0": "b9a008200f7ac2dc",
     },
 }
 
@@ -461,14 +465,18 @@ RUN_DIRS = {  # spec file -> run directories under results/, in the order Spec.r
     "cpu_door_look": [
         "results/cpu_door_look/door/m3l/remedy/seed0",
         "results/cpu_door_look/door/m3l/reference/seed0",
+        "results/cpu_door_look/door/m3l/reference_grad/seed0",
         "results/cpu_door_look/door/vision_only/remedy/seed0",
         "results/cpu_door_look/door/vision_only/reference/seed0",
+        "results/cpu_door_look/door/vision_only/reference_grad/seed0",
     ],
     "cpu_door_look_long": [
         "results/cpu_door_look_long/door/m3l/remedy/seed0",
         "results/cpu_door_look_long/door/m3l/reference/seed0",
+        "results/cpu_door_look_long/door/m3l/reference_grad/seed0",
         "results/cpu_door_look_long/door/vision_only/remedy/seed0",
         "results/cpu_door_look_long/door/vision_only/reference/seed0",
+        "results/cpu_door_look_long/door/vision_only/reference_grad/seed0",
     ],
 }
 
