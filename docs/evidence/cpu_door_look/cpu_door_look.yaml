@@ -28,3 +28,9 @@ variants:
   # features moved by 110-200x their spread between checkpoints, their differences by <1x), so
   # it cancels here, within an update too.
   reference: {model: {conv_scale: 20.0, feature_norm: reference}}
+  # The same with the gradient through the reference statistics (batch normalisation's rule):
+  # held out of the gradient, they let the policy gradient shrink the features' spread across
+  # states, which the next measurement rescales to 1; the door's M3L run with `reference` ended
+  # with its features at 4e-5 of their size, and insertion's collapsed to 2e-6 - 7e-6, which
+  # this variant prevented there (docs/evidence/cpu_insertion_look/).
+  reference_grad: {model: {conv_scale: 20.0, feature_norm: reference_grad}}
