@@ -76,12 +76,15 @@ def mae_run(spec: Spec) -> RunConfig | None:
     A sweep's variant defaults to its first, not its last: the first is the one a spec lists as
     its baseline, and the last is the newest, so the one most likely to be still training when
     someone draws the figures of what is evaluated so far."""
+    wanted = _mae_identity(spec)
+    return next((r for r in spec.runs() if (r.task, r.method, r.variant, r.seed) == wanted), None)
+
+
+def _mae_identity(spec: Spec) -> tuple[str, str, str | None, int]:
+    """``report.mae``'s task, method, variant and seed, each defaulting to the spec's first."""
     mc = spec.report.mae
-    task = mc.task or spec.tasks[0]
-    seed = mc.seed if mc.seed is not None else spec.seed_list[0]
-    variant = mc.variant if mc.variant is not None else spec.variant_list[0]
-    return next((r for r in spec.runs() if (r.task, r.method, r.seed, r.variant) == (task, mc.method, seed, variant)),
-                None)
+    return (mc.task or spec.tasks[0], mc.method, mc.variant if mc.variant is not None else spec.variant_list[0],
+            mc.seed if mc.seed is not None else spec.seed_list[0])
 
 
 # --- aggregate --------------------------------------------------------------------------------------
@@ -283,11 +286,9 @@ def _mae_figure(spec: Spec, results_root: str | Path, out: Path) -> Path:
 
     cfg = mae_run(spec)
     if cfg is None:
-        mc = spec.report.mae
-        variant = mc.variant if mc.variant is not None else spec.variant_list[0]
-        raise ReportError(f"report.mae: no run {mc.task or spec.tasks[0]}/{mc.method}/"
-                          f"{variant + '/' if variant else ''}seed"
-                          f"{mc.seed if mc.seed is not None else spec.seed_list[0]} in this spec")
+        task, method, variant, seed = _mae_identity(spec)
+        raise ReportError(f"report.mae: no run {task}/{method}/{variant + '/' if variant else ''}seed{seed} "
+                          "in this spec")
     if get_method(cfg.method).objective != RECONSTRUCTION:  # a plugin's objective reconstructs nothing
         raise ReportError(f"report.mae.method: {cfg.method!r} trains another objective than the MAE's, so there "
                           "is no reconstruction to draw: name a method that reconstructs (e.g. m3l), or leave "
