@@ -193,6 +193,9 @@ def test_mae_figure_draws_a_sweeps_first_variant_unless_told(tree, tmp_path):
         load_spec(tmp / "kw.yaml", ["report.mae.variant=mid"])
     with pytest.raises(SpecError, match="no variants"):
         load_spec(tmp / "main.yaml", ["report.mae.variant=low"])
+    absent = load_spec(tmp / "kw.yaml", [f"report.mae.variant={last}", "report.mae.seed=7"])
+    with pytest.raises(rp.ReportError, match=f"report.mae: no run fake/m3l/{last}/seed7 in this spec"):
+        rp.make_figure("mae_reconstruction", absent, tmp / "kw.yaml", partial, tmp_path / "figs")
 
 
 def test_figures_are_functions_of_the_tables(tree, tmp_path):

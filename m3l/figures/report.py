@@ -46,7 +46,7 @@ from m3l.methods import RECONSTRUCTION, get_method
 from m3l.runs.checkpoint import list_checkpoints
 from m3l.runs.rundir import RunDir
 from m3l.spec.load import add_spec_arguments, load_spec
-from m3l.spec.schema import RunConfig, Spec, SpecError
+from m3l.spec.schema import RunConfig, Spec, SpecError, format_run_id
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -287,8 +287,7 @@ def _mae_figure(spec: Spec, results_root: str | Path, out: Path) -> Path:
     cfg = mae_run(spec)
     if cfg is None:
         task, method, variant, seed = _mae_identity(spec)
-        raise ReportError(f"report.mae: no run {task}/{method}/{variant + '/' if variant else ''}seed{seed} "
-                          "in this spec")
+        raise ReportError(f"report.mae: no run {format_run_id(task, method, seed, variant)} in this spec")
     if get_method(cfg.method).objective != RECONSTRUCTION:  # a plugin's objective reconstructs nothing
         raise ReportError(f"report.mae.method: {cfg.method!r} trains another objective than the MAE's, so there "
                           "is no reconstruction to draw: name a method that reconstructs (e.g. m3l), or leave "

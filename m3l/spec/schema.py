@@ -173,6 +173,13 @@ REMEDY_KEYS: tuple[str, ...] = ("feature_norm", "conv_scale")
 """The model block's remedy options: dumped and hashed only when set."""
 
 
+def format_run_id(task: str, method: str, seed: int, variant: str | None = None) -> str:
+    """The one spelling of a run's id (``task/method/[variant/]seedN``), also its path under the
+    experiment's results folder; messages about a run that does not exist spell it here too."""
+    middle = f"{variant}/" if variant else ""
+    return f"{task}/{method}/{middle}seed{seed}"
+
+
 class RunConfig(Strict):
     """Everything one training run depends on; its dump is the run directory's config.yaml."""
 
@@ -188,8 +195,7 @@ class RunConfig(Strict):
 
     @property
     def run_id(self) -> str:
-        middle = f"{self.variant}/" if self.variant else ""
-        return f"{self.task}/{self.method}/{middle}seed{self.seed}"
+        return format_run_id(self.task, self.method, self.seed, self.variant)
 
     def run_dir(self, results_root: str | Path = "results") -> Path:
         return Path(results_root) / self.experiment / self.run_id
