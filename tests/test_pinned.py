@@ -270,6 +270,41 @@ CONFIG_HASHES = {  # spec file -> {run id: config hash}, in the order Spec.runs(
         "door/vision_only/reference/seed0": "4253553166ae5784",
         "door/vision_only/reference_grad/seed0": "b9a008200f7ac2dc",
     },
+    "cpu_insertion_long": {
+        "insertion/m3l/seed0": "5a0d851903f79f0c",
+    },
+    "look_probes": {
+        "insertion/m3l/baseline/seed0": "a6d12136f89aca7e",
+        "insertion/m3l/feature_norm/seed0": "c52719b6319d50a1",
+        "insertion/m3l/conv_scale/seed0": "3dcd2901fe4db84f",
+        "insertion/m3l/conv_scale_feature_norm/seed0": "ee801dbbd894e5c5",
+    },
+    "cpu_insertion_look_long": {
+        "insertion/m3l/paper/seed0": "465ae85bca32982d",
+        "insertion/m3l/paper/seed1": "16efd86babeb2a0e",
+        "insertion/m3l/paper/seed2": "1cc6f186ebed87a2",
+        "insertion/m3l/remedy/seed0": "94f2fd85e0000faa",
+        "insertion/m3l/remedy/seed1": "5b33b09c720b3038",
+        "insertion/m3l/remedy/seed2": "2402dcdc2215289f",
+        "insertion/m3l/reference/seed0": "c379b229fe6b426c",
+        "insertion/m3l/reference/seed1": "0784bd26d13ba066",
+        "insertion/m3l/reference/seed2": "6c1c89f2c1c3a1e0",
+        "insertion/m3l/reference_grad/seed0": "c646c46eeb9809c5",
+        "insertion/m3l/reference_grad/seed1": "694ad6b8b917a97b",
+        "insertion/m3l/reference_grad/seed2": "edf583d9227b98f3",
+        "insertion/vision_only/paper/seed0": "0d22d3a5324b7d16",
+        "insertion/vision_only/paper/seed1": "610a288197cb522b",
+        "insertion/vision_only/paper/seed2": "ee29aabe77566f7b",
+        "insertion/vision_only/remedy/seed0": "4ef0faf9d3265528",
+        "insertion/vision_only/remedy/seed1": "bb84d12da1e93a68",
+        "insertion/vision_only/remedy/seed2": "ab5da2574cc24ab0",
+        "insertion/vision_only/reference/seed0": "0b55622a107321aa",
+        "insertion/vision_only/reference/seed1": "81f28ee62878c328",
+        "insertion/vision_only/reference/seed2": "e1f82c89941b2e1b",
+        "insertion/vision_only/reference_grad/seed0": "f79ec8fa518116fc",
+        "insertion/vision_only/reference_grad/seed1": "0b427d084791c3ea",
+        "insertion/vision_only/reference_grad/seed2": "a3b7ddbfb5b9f470",
+    },
 }
 
 RUN_DIRS = {  # spec file -> run directories under results/, in the order Spec.runs() lists them
@@ -478,6 +513,41 @@ RUN_DIRS = {  # spec file -> run directories under results/, in the order Spec.r
         "results/cpu_door_look_long/door/vision_only/reference/seed0",
         "results/cpu_door_look_long/door/vision_only/reference_grad/seed0",
     ],
+    "cpu_insertion_long": [
+        "results/cpu_insertion_long/insertion/m3l/seed0",
+    ],
+    "look_probes": [
+        "results/look_probes/insertion/m3l/baseline/seed0",
+        "results/look_probes/insertion/m3l/feature_norm/seed0",
+        "results/look_probes/insertion/m3l/conv_scale/seed0",
+        "results/look_probes/insertion/m3l/conv_scale_feature_norm/seed0",
+    ],
+    "cpu_insertion_look_long": [
+        "results/cpu_insertion_look_long/insertion/m3l/paper/seed0",
+        "results/cpu_insertion_look_long/insertion/m3l/paper/seed1",
+        "results/cpu_insertion_look_long/insertion/m3l/paper/seed2",
+        "results/cpu_insertion_look_long/insertion/m3l/remedy/seed0",
+        "results/cpu_insertion_look_long/insertion/m3l/remedy/seed1",
+        "results/cpu_insertion_look_long/insertion/m3l/remedy/seed2",
+        "results/cpu_insertion_look_long/insertion/m3l/reference/seed0",
+        "results/cpu_insertion_look_long/insertion/m3l/reference/seed1",
+        "results/cpu_insertion_look_long/insertion/m3l/reference/seed2",
+        "results/cpu_insertion_look_long/insertion/m3l/reference_grad/seed0",
+        "results/cpu_insertion_look_long/insertion/m3l/reference_grad/seed1",
+        "results/cpu_insertion_look_long/insertion/m3l/reference_grad/seed2",
+        "results/cpu_insertion_look_long/insertion/vision_only/paper/seed0",
+        "results/cpu_insertion_look_long/insertion/vision_only/paper/seed1",
+        "results/cpu_insertion_look_long/insertion/vision_only/paper/seed2",
+        "results/cpu_insertion_look_long/insertion/vision_only/remedy/seed0",
+        "results/cpu_insertion_look_long/insertion/vision_only/remedy/seed1",
+        "results/cpu_insertion_look_long/insertion/vision_only/remedy/seed2",
+        "results/cpu_insertion_look_long/insertion/vision_only/reference/seed0",
+        "results/cpu_insertion_look_long/insertion/vision_only/reference/seed1",
+        "results/cpu_insertion_look_long/insertion/vision_only/reference/seed2",
+        "results/cpu_insertion_look_long/insertion/vision_only/reference_grad/seed0",
+        "results/cpu_insertion_look_long/insertion/vision_only/reference_grad/seed1",
+        "results/cpu_insertion_look_long/insertion/vision_only/reference_grad/seed2",
+    ],
 }
 
 DERIVED_SEEDS = {  # (seed, *purpose) -> seed
@@ -491,6 +561,12 @@ DERIVED_SEEDS = {  # (seed, *purpose) -> seed
 
 
 SPEC_NAMES = list(CONFIG_HASHES)
+
+
+def test_every_shipped_spec_is_pinned():
+    """A spec in experiments/ without its literals here could change what its run directories are
+    bound to unnoticed; a new spec's literals are captured from the code when it is added."""
+    assert sorted(p.stem for p in EXPERIMENTS.glob("*.yaml")) == sorted(SPEC_NAMES) == sorted(RUN_DIRS)
 
 
 # --- 1. seeds ---------------------------------------------------------------------------------------

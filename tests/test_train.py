@@ -221,6 +221,26 @@ def test_linear_lr_schedule_decays_with_env_steps(tmp_path):
     assert constant.train.lr_schedule == "constant"
 
 
+def test_a_longer_budget_trains_the_same_first_steps_with_the_constant_schedule(tmp_path):
+    """A spec that only doubles ``total_steps`` (cpu_insertion_look_long.yaml) repeats the shorter
+    run's first half exactly under the release's constant schedule, so its curve extends that
+    run's; under the linear schedule the budget sets every update's step size, and it does not."""
+    def weights_at(steps: int, total: int, schedule: str) -> dict:
+        spec_file = write_spec(tmp_path / f"{schedule}{total}.yaml", env={"vec_env": "dummy"},
+                               train={"total_steps": total, "checkpoint_every": steps, "lr_schedule": schedule})
+        cfg = parse_spec(yaml.safe_load(spec_file.read_text())).runs()[0]
+        train_run(cfg, tmp_path / f"{schedule}{total}", progress=False)
+        payload = next(load_checkpoint(p) for p in list_checkpoints(tmp_path / f"{schedule}{total}")
+                       if load_checkpoint(p)["num_timesteps"] == steps)
+        return payload["policy"]
+
+    def same(a: dict, b: dict) -> bool:
+        return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+    assert same(weights_at(128, 128, "constant"), weights_at(128, 256, "constant"))
+    assert not same(weights_at(128, 128, "linear"), weights_at(128, 256, "linear"))
+
+
 def test_unknown_lr_schedule_names_the_field(tmp_path):
     from m3l.spec.schema import SpecError
 
