@@ -270,6 +270,8 @@ CONFIG_HASHES = {  # spec file -> {run id: config hash}, in the order Spec.runs(
         "door/vision_only/reference/seed0": "4253553166ae5784",
         "door/vision_only/reference_grad/seed0": "b9a008200f7ac2dc",
     },
+    # these three were captured at 865e14f, with the test that every shipped spec is pinned
+    # (cpu_insertion_long's hash is the one its evidence run in docs/evidence/ is bound to)
     "cpu_insertion_long": {
         "insertion/m3l/seed0": "5a0d851903f79f0c",
     },
@@ -513,6 +515,7 @@ RUN_DIRS = {  # spec file -> run directories under results/, in the order Spec.r
         "results/cpu_door_look_long/door/vision_only/reference/seed0",
         "results/cpu_door_look_long/door/vision_only/reference_grad/seed0",
     ],
+    # these three were captured at 865e14f, with the test that every shipped spec is pinned
     "cpu_insertion_long": [
         "results/cpu_insertion_long/insertion/m3l/seed0",
     ],
