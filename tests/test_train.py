@@ -20,7 +20,7 @@ from conftest import TINY_MODEL
 
 from m3l.envs.factory import make_env
 from m3l.run import main as run_main
-from m3l.runs.checkpoint import list_checkpoints, load_checkpoint, load_policy
+from m3l.runs.checkpoint import checkpoint_path, list_checkpoints, load_checkpoint, load_policy
 from m3l.runs.train import ConfigMismatchError, TrainingInterrupted, train_run
 from m3l.spec.load import parse_spec
 
@@ -230,9 +230,7 @@ def test_a_longer_budget_trains_the_same_first_steps_with_the_constant_schedule(
                                train={"total_steps": total, "checkpoint_every": steps, "lr_schedule": schedule})
         cfg = parse_spec(yaml.safe_load(spec_file.read_text())).runs()[0]
         train_run(cfg, tmp_path / f"{schedule}{total}", progress=False)
-        payload = next(load_checkpoint(p) for p in list_checkpoints(tmp_path / f"{schedule}{total}")
-                       if load_checkpoint(p)["num_timesteps"] == steps)
-        return payload["policy"]
+        return load_checkpoint(checkpoint_path(tmp_path / f"{schedule}{total}", steps))["policy"]
 
     def same(a: dict, b: dict) -> bool:
         return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
